@@ -30,6 +30,17 @@ DURATION_TOLERANCE_S = 0.25
 """Largest accepted gap between a clip's audio and pose durations, in seconds."""
 
 
+def audio_span(audio: np.ndarray, start: int, length: int) -> np.ndarray:
+    """Audio feature frames covering pose frames ``[start, start + length)``, edge-padded."""
+    a0 = round(start * AUDIO_FPS / FPS)
+    n = audio_frames_for(length, FPS)
+    span = audio[a0 : a0 + n]
+    if len(span) < n:
+        fill = audio[-1:] if len(audio) else np.zeros((1, N_MELS), np.float32)
+        span = np.concatenate([span, np.repeat(fill, n - len(span), axis=0)])
+    return span
+
+
 @dataclass(frozen=True)
 class Clip:
     """A continuous stretch of paired data of one speaker.
@@ -81,13 +92,7 @@ class Clip:
 
     def audio_span(self, start: int, length: int) -> np.ndarray:
         """Audio frames covering pose frames ``[start, start + length)``, edge-padded."""
-        a0 = round(start * AUDIO_FPS / FPS)
-        n = audio_frames_for(length, FPS)
-        span = self.audio[a0 : a0 + n]
-        if len(span) < n:
-            fill = self.audio[-1:] if len(self.audio) else np.zeros((1, N_MELS), np.float32)
-            span = np.concatenate([span, np.repeat(fill, n - len(span), axis=0)])
-        return span
+        return audio_span(self.audio, start, length)
 
     def crop(self, start: int, stop: int) -> Clip:
         """The sub-clip of pose frames ``[start, stop)`` with its audio (and text)."""

@@ -1,0 +1,549 @@
+"""The Agent: one deployed gesture model that keeps learning speakers (SPEC 4, 9).
+
+An agent owns the model (generator, discriminator, style encoder), the pose statistics, the
+speaker registry, what each strategy kept of earlier speakers, and a version history. Every
+change (pretraining, learning or forgetting a speaker, a rollback) makes a new version; the old
+ones stay loadable. An agent bound to a directory commits each version to disk atomically under
+the directory's lock, so a crash or kill mid-learning leaves the previous version intact.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load as load_safetensors
+from safetensors.torch import save as save_safetensors
+
+from personalize import __version__
+from personalize.data.audio import audio_features
+from personalize.data.experience import Experience
+from personalize.data.poses import PoseStats
+from personalize.errors import AgentStorageError, ConfigError, DataError, PersonalizeError
+from personalize.evaluation import evaluate_model
+from personalize.inference import generate_sequence
+from personalize.model import GestureModel, ModelConfig, default_device
+from personalize.registry import Registry, SpeakerRecord, validate_speaker_name
+from personalize.storage import (
+    BLOBS,
+    Manifest,
+    VersionRecord,
+    agent_lock,
+    read_blob,
+    read_manifest,
+    sha256_bytes,
+    write_blob,
+    write_manifest,
+)
+
+
+@dataclass
+class LearningReport:
+    """What :meth:`Agent.learn_speaker` returns."""
+
+    speaker: str
+    strategy: str
+    config: dict[str, Any]
+    iterations: int
+    seconds: float
+    """Wall time of the strategy's training."""
+    losses: dict[str, float]
+    """Mean of each loss term over the last 10% of steps."""
+    metrics: dict[str, float]
+    """Held-out scores on the slice of the experience the strategy did not train on."""
+    version: int
+    memory_bytes: int
+    history: list[dict[str, float]] = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form (without the per-step history)."""
+        return {
+            k: v for k, v in self.__dict__.items() if k != "history"
+        }
+
+
+def _tensor_bytes(tensors: dict[str, torch.Tensor | np.ndarray]) -> bytes:
+    as_torch = {
+        k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
+        .detach()
+        .cpu()
+        .contiguous()
+        for k, v in tensors.items()
+    }
+    return save_safetensors(as_torch)
+
+
+def _read_tensors(data: bytes, what: str) -> dict[str, torch.Tensor]:
+    try:
+        return load_safetensors(data)
+    except Exception as err:  # noqa: BLE001 - safetensors raises several types
+        raise AgentStorageError(f"{what} is not a valid safetensors file: {err}") from None
+
+
+def _loss_summary(history: list[dict[str, float]]) -> dict[str, float]:
+    if not history:
+        return {}
+    tail = history[-max(1, len(history) // 10) :]
+    keys = {k for h in tail for k in h if k not in {"iteration", "d_step"}}
+    return {k: float(np.mean([h[k] for h in tail if k in h])) for k in sorted(keys)}
+
+
+class Agent:
+    """A personalized co-speech gesture generator.
+
+    Create one with :meth:`pretrain` or :meth:`load`; teach it speakers with
+    :meth:`learn_speaker`; make poses with :meth:`generate`.
+    """
+
+    def __init__(
+        self,
+        model: GestureModel,
+        stats: PoseStats,
+        registry: Registry,
+        *,
+        memory: dict | None = None,
+        action: str = "create",
+    ):
+        self.model = model.eval()
+        self.stats = stats
+        self.registry = registry
+        self.memory: dict[str, Any] = dict(memory or {})
+        """What strategies kept of each speaker (name → SpeakerMemory)."""
+        self.path: Path | None = None
+        """The directory this agent commits to (None until saved or loaded)."""
+        self._versions: list[VersionRecord] = []
+        self._pending: dict[str, bytes] = {}
+        self._commit(action)
+
+    # -- construction -------------------------------------------------------------------
+    @classmethod
+    def pretrain(
+        cls,
+        train: Experience | Sequence[Experience],
+        *,
+        preset: str = "cpu",
+        iterations: int | None = None,
+        seed: int = 0,
+        validation: Experience | Sequence[Experience] | None = None,
+        device: str | torch.device | None = None,
+        progress: bool | str = False,
+        license: str = "",
+        **settings,
+    ) -> Agent:
+        """Pretrain a source model on one or more high-resource speakers.
+
+        Args:
+            train: one experience per source speaker.
+            preset: ``cpu`` (default, practical on 2 cores) or ``paper`` (published sizes).
+            iterations: training iterations (default: the preset's schedule).
+            seed: seeds everything; the same seed gives the same agent.
+            validation: held-out data of the same speakers, scored into the registry.
+            device: default CUDA when present, else CPU.
+            progress: show a progress bar.
+            license: license/consent note recorded for the source speakers.
+            **settings: ``batch_size``, ``lr`` or model-config overrides.
+        """
+        from personalize.training import pretrain
+
+        result = pretrain(
+            train, preset=preset, iterations=iterations, seed=seed, validation=validation,
+            device=device, progress=progress, **settings,
+        )  # fmt: skip
+        experiences = [train] if isinstance(train, Experience) else list(train)
+        registry = Registry()
+        for row, exp in enumerate(experiences):
+            registry.add(
+                SpeakerRecord(
+                    name=validate_speaker_name(exp.speaker),
+                    row=row,
+                    strategy="pretrain",
+                    strategy_config={"preset": preset, "iterations": result.iterations,
+                                     "seed": seed},
+                    data_seconds=exp.duration,
+                    metrics=result.validation,
+                    data_source=exp.source,
+                    license=license,
+                )
+            )
+        agent = cls(result.model, result.stats, registry, action="pretrain")
+        agent.pretrain_result = result
+        return agent
+
+    @classmethod
+    def load(
+        cls, path: str | Path, *, version: int | None = None, device: str | None = None
+    ) -> Agent:
+        """Load an agent directory (its current version, or ``version``).
+
+        Raises:
+            AgentStorageError: naming what is missing or corrupt.
+        """
+        root = Path(path)
+        manifest = read_manifest(root)
+        record = manifest.version(version) if version is not None else manifest.current
+        agent = cls.__new__(cls)
+        agent.path = root
+        agent._versions = list(manifest.versions)
+        agent._pending = {}
+        agent._restore(record, lambda name: read_blob(root, name, manifest), device)
+        return agent
+
+    def _restore(self, record: VersionRecord, fetch, device: str | None = None) -> None:
+        from strategies.base import SpeakerMemory
+
+        try:
+            config = ModelConfig.model_validate(record.config)
+        except ValueError as err:
+            raise AgentStorageError(
+                f"version {record.version} has an invalid config: {err}"
+            ) from None
+        tensors = _read_tensors(fetch(record.weights), f"weights of version {record.version}")
+        model = GestureModel.from_config_and_tensors(config, tensors, f"{BLOBS}/{record.weights}")
+        stats_t = _read_tensors(fetch(record.stats), "pose statistics")
+        self.stats = PoseStats.from_tensors({k: v.numpy() for k, v in stats_t.items()})
+        self.model = model.to(device or default_device()).eval()
+        self.registry = record.registry.model_copy(deep=True)
+        self.memory = {}
+        for name, blob in record.memory.items():
+            spk = self.registry.get(name)
+            tensors = _read_tensors(fetch(blob), f"memory of {name}")
+            arrays = {k: v.numpy() for k, v in tensors.items()}
+            self.memory[name] = SpeakerMemory(name, spk.row, spk.memory_kind, arrays)
+
+    # -- versions and storage -----------------------------------------------------------
+    def _fetch(self, name: str) -> bytes:
+        if name in self._pending:
+            return self._pending[name]
+        if self.path is not None:
+            return read_blob(self.path, name, read_manifest(self.path))
+        raise AgentStorageError(f"blob {name} is not available")
+
+    def _snapshot(self, action: str) -> tuple[VersionRecord, dict[str, bytes]]:
+        blobs: dict[str, bytes] = {}
+
+        def put(data: bytes) -> str:
+            name = f"{sha256_bytes(data)}.safetensors"
+            blobs[name] = data
+            return name
+
+        weights = put(_tensor_bytes(self.model.state_tensors()))
+        stats = put(_tensor_bytes(self.stats.to_tensors()))
+        memory = {name: put(_tensor_bytes(m.tensors)) for name, m in self.memory.items()}
+        record = VersionRecord(
+            version=(self._versions[-1].version + 1) if self._versions else 1,
+            created=datetime.now(UTC).isoformat(),
+            action=action,
+            config=self.model.config.model_dump(mode="json"),
+            weights=weights,
+            stats=stats,
+            memory=memory,
+            registry=self.registry.model_copy(deep=True),
+        )
+        return record, blobs
+
+    def _commit(self, action: str) -> None:
+        record, blobs = self._snapshot(action)
+        if self.path is None:
+            self._pending.update(blobs)
+            self._versions.append(record)
+            return
+        with agent_lock(self.path):
+            on_disk = read_manifest(self.path)
+            if on_disk.current.version != self._versions[-1].version:
+                raise AgentStorageError(
+                    f"agent {str(self.path)!r} changed on disk (now version "
+                    f"{on_disk.current.version}, this copy has {self._versions[-1].version}); "
+                    "load it again and retry"
+                )
+            self._write(self.path, on_disk, record, blobs)
+
+    def _write(
+        self, root: Path, manifest: Manifest | None, record: VersionRecord, blobs: dict[str, bytes]
+    ) -> None:
+        checksums = dict(manifest.checksums) if manifest else {}
+        for data in blobs.values():
+            name, digest = write_blob(root, data)
+            checksums[name] = digest
+        versions = list(manifest.versions) if manifest else list(self._versions[:-1])
+        versions.append(record)
+        write_manifest(
+            root,
+            Manifest(library_version=__version__, versions=versions, checksums=checksums),
+        )
+        self._versions = versions
+
+    def save(self, path: str | Path) -> Path:
+        """Write the agent (every version) to ``path`` and commit there from now on.
+
+        Raises:
+            AgentStorageError: if ``path`` already holds a different agent.
+        """
+        root = Path(path)
+        with agent_lock(root):
+            if (root / "manifest.json").exists() and root != self.path:
+                existing = read_manifest(root)
+                if existing.current.weights != self._versions[-1].weights:
+                    raise AgentStorageError(
+                        f"{str(root)!r} already holds another agent; choose an empty directory"
+                    )
+            checksums: dict[str, str] = {}
+            for record in self._versions:
+                names = [record.weights, record.stats, *record.memory.values()]
+                for name in names:
+                    name_on_disk, digest = write_blob(root, self._fetch(name))
+                    checksums[name_on_disk] = digest
+            write_manifest(
+                root,
+                Manifest(library_version=__version__, versions=self._versions, checksums=checksums),
+            )
+        self.path = root
+        self._pending.clear()
+        return root
+
+    @property
+    def version(self) -> int:
+        """The current version number."""
+        return self._versions[-1].version
+
+    @property
+    def history(self) -> list[dict[str, Any]]:
+        """Every version: number, time, action and speakers."""
+        return [
+            {
+                "version": v.version,
+                "created": v.created,
+                "action": v.action,
+                "speakers": v.registry.names(),
+            }
+            for v in self._versions
+        ]
+
+    def rollback(self, version: int) -> None:
+        """Make an earlier version current again (recorded as a new version)."""
+        record = next((v for v in self._versions if v.version == version), None)
+        if record is None:
+            known = [v.version for v in self._versions]
+            raise AgentStorageError(f"version {version} does not exist; versions are {known}")
+        self._restore(record, self._fetch, str(self.model.device))
+        self._commit(f"rollback to {version}")
+
+    # -- speakers -----------------------------------------------------------------------
+    @property
+    def speakers(self) -> list[SpeakerRecord]:
+        """Registry records in learning order."""
+        return list(self.registry.speakers)
+
+    def forget_speaker(self, name: str) -> None:
+        """Remove a speaker: its registry entry, its kept memory, and its style row's values.
+
+        The row is reset to the mean of the remaining rows so that no trace of the speaker's
+        style stays in the table; other rows are unchanged.
+        """
+        record = self.registry.get(name)
+        self.registry.remove(name)
+        self.memory.pop(name, None)
+        rows = [s.row for s in self.registry.speakers]
+        with torch.no_grad():
+            table = self.model.generator.style.weight
+            table[record.row] = table[rows].mean(0) if rows else 0.0
+        self._commit(f"forget {name}")
+
+    def _row(self, speaker: str) -> int:
+        return self.registry.get(speaker).row
+
+    # -- learning -----------------------------------------------------------------------
+    def learn_speaker(
+        self,
+        name: str,
+        experience: Experience,
+        strategy: str = "cdiffgan",
+        *,
+        replace: bool = False,
+        holdout: float = 0.2,
+        progress: bool | str = False,
+        license: str = "",
+        **config,
+    ) -> LearningReport:
+        """Learn a new speaker from an experience, transactionally.
+
+        A slice of ``holdout`` of the experience's windows is kept out of training and scored
+        afterwards. Until the new version is complete nothing of the agent changes; an
+        exception or interrupt leaves it exactly as it was.
+
+        Args:
+            name: the new speaker's name.
+            experience: the speaker's paired data (about 2 minutes in the low-resource setting).
+            strategy: a registered strategy name (see ``personalize strategies``).
+            replace: learn again a speaker already known.
+            holdout: fraction of the experience kept out for the report's metrics (0 to
+                train on everything and skip the metrics).
+            progress: show a progress bar.
+            license: license/consent note for the speaker's data.
+            **config: the strategy's settings (e.g. ``iterations=300``).
+
+        Returns:
+            A :class:`LearningReport`.
+        """
+        import strategies
+        from strategies.base import LearningContext
+
+        validate_speaker_name(name)
+        if name in self.registry and not replace:
+            raise ConfigError(
+                f"speaker {name!r} already exists; pass replace=True (--replace) to learn again"
+            )
+        if not isinstance(experience, Experience):
+            raise DataError(f"experience must be an Experience, got {type(experience).__name__}")
+        plugin = strategies.make_strategy(strategy, **config)
+        text_dim = self.model.config.text_dim
+        if (text_dim > 0) != experience.has_text or (text_dim and experience.text_dim != text_dim):
+            raise DataError(
+                f"the model expects text features of size {text_dim} but the experience has "
+                f"{experience.text_dim}"
+            )
+        if holdout > 0:
+            train, held_out = experience.split(holdout, seed=plugin.config.seed)
+        else:
+            train, held_out = experience, None
+        if train.num_windows() == 0:
+            raise DataError(f"experience of {name!r} has no complete 64-frame window to train on")
+
+        work = self.model.clone()
+        previous = self.model.clone().eval()
+        for p in previous.parameters():
+            p.requires_grad_(False)
+        old_rows = [s.row for s in self.registry.speakers if s.name != name]
+        row = work.add_speaker("mean")
+        train = Experience(name, train.clips, source=train.source)
+        ctx = LearningContext(
+            model=work,
+            previous=previous,
+            stats=self.stats,
+            experience=train,
+            speaker=name,
+            row=row,
+            old_rows=old_rows,
+            memory={k: v for k, v in self.memory.items() if k != name},
+            device=work.device,
+            progress=progress if progress is not True else f"learning {name} ({strategy})",
+        )
+        start = time.perf_counter()
+        outcome = plugin.learn(ctx)
+        seconds = time.perf_counter() - start
+        work.eval()
+        scores = evaluate_model(work, self.stats, held_out, row) if held_out is not None else {}
+
+        # Everything below only swaps in finished objects: the commit is the last step.
+        registry = self.registry.model_copy(deep=True)
+        kept = outcome.memory.get(name)
+        registry.add(
+            SpeakerRecord(
+                name=name,
+                row=row,
+                strategy=strategy,
+                strategy_config=plugin.config.model_dump(mode="json"),
+                data_seconds=experience.duration,
+                metrics=scores,
+                memory_kind=kept.kind if kept else "nothing",
+                memory_bytes=kept.nbytes if kept else 0,
+                data_source=experience.source,
+                license=license,
+            ),
+            replace=replace,
+        )
+        for record in registry.speakers:  # replay buffers may shrink older memories
+            m = outcome.memory.get(record.name)
+            record.memory_bytes = m.nbytes if m else 0
+            record.memory_kind = m.kind if m else "nothing"
+        old = (self.model, self.registry, self.memory)
+        self.model, self.registry, self.memory = work, registry, dict(outcome.memory)
+        try:
+            self._commit(f"learn {name}")
+        except BaseException:
+            self.model, self.registry, self.memory = old
+            raise
+        return LearningReport(
+            speaker=name,
+            strategy=strategy,
+            config=plugin.config.model_dump(mode="json"),
+            iterations=outcome.iterations,
+            seconds=seconds,
+            losses=_loss_summary(outcome.history),
+            metrics=scores,
+            version=self.version,
+            memory_bytes=sum(m.nbytes for m in self.memory.values()),
+            history=outcome.history,
+        )
+
+    # -- generation and evaluation ------------------------------------------------------
+    def generate(
+        self,
+        audio: str | Path | np.ndarray | None = None,
+        speaker: str | None = None,
+        *,
+        sample_rate: int | None = None,
+        features: np.ndarray | None = None,
+        text: np.ndarray | None = None,
+        normalized: bool = False,
+    ) -> np.ndarray:
+        """Generate the speaker's gestures for a piece of speech.
+
+        Args:
+            audio: a file path (wav/flac/mp3/ogg) or a waveform array (then ``sample_rate``).
+            speaker: a known speaker name.
+            sample_rate: the array's sample rate in Hz.
+            features: precomputed ``(T_a, 64)`` log_mel_400 features instead of ``audio``.
+            text: ``(T, D)`` text features at 15 fps when the model has a text stream.
+            normalized: return ``(T, 96)`` z-normalized model vectors instead of poses.
+
+        Returns:
+            ``(T, 52, 2)`` poses at 15 fps in pose units (neck at the origin, shoulder 167),
+            or ``(T, 96)`` when ``normalized``.
+
+        Raises:
+            UnknownSpeakerError, AudioError: on an unknown speaker or unusable audio.
+        """
+        if speaker is None:
+            raise ConfigError("generate needs speaker=; known: " + ", ".join(self.registry.names()))
+        row = self._row(speaker)
+        if (audio is None) == (features is None):
+            raise ConfigError("pass exactly one of audio or features")
+        if features is None:
+            features = audio_features(audio, sample_rate)
+        poses = generate_sequence(self.model, self.stats, features, row, text)
+        return self.stats.encode(poses) if normalized else poses
+
+    def evaluate(self, experience: Experience, speaker: str | None = None) -> dict[str, float]:
+        """Score the agent on held-out data: ``{"pck", "l1", "fid", "w1_speed", "w1_accel"}``."""
+        return evaluate_model(
+            self.model, self.stats, experience, self._row(speaker or experience.speaker)
+        )
+
+    def __repr__(self) -> str:
+        where = f", path={str(self.path)!r}" if self.path else ""
+        return (
+            f"Agent(preset={self.model.config.preset!r}, speakers={self.registry.names()}, "
+            f"version={self.version}{where})"
+        )
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-friendly summary (for ``personalize speakers --json``)."""
+        return json.loads(
+            json.dumps(
+                {
+                    "version": self.version,
+                    "preset": self.model.config.preset,
+                    "speakers": [s.model_dump(mode="json") for s in self.registry.speakers],
+                }
+            )
+        )
+
+
+__all__ = ["Agent", "LearningReport", "PersonalizeError"]

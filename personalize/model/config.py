@@ -1,0 +1,109 @@
+"""Model configuration and size presets (SPEC 3).
+
+The config is the constructor: every architectural choice of :class:`GestureModel` is a field
+here, it is saved as JSON next to the weights, and loading rebuilds the model from it alone.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from personalize.data.experience import AUDIO_WINDOW, WINDOW
+from personalize.data.poses import MODEL_DIM
+from personalize.errors import ConfigError
+
+CONFIG_VERSION = 1
+
+
+class ModelConfig(BaseModel):
+    """Architecture of the crossmodal generator, its discriminator and its style encoder.
+
+    Attributes mirror the published Mix-StAGE-style model; the ``cpu`` preset shrinks the
+    widths so that training and adaptation are practical on two CPU cores.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    format_version: int = CONFIG_VERSION
+    preset: str = "custom"
+    pose_dim: int = MODEL_DIM
+    window: int = WINDOW
+    audio_window: int = AUDIO_WINDOW
+    n_mels: int = 64
+    audio_channels: list[int] = Field(default_factory=lambda: [16, 32, 64])
+    """Channels of the 2D audio-encoder blocks; each block halves time and mel axes."""
+    hidden: int = 64
+    """Channels of the U-Net and of the encoder output."""
+    unet_levels: int = 3
+    """Down/up levels of the 1D U-Net; the window must be divisible by 2**levels."""
+    style_dim: int = 8
+    num_speakers: int = 1
+    """Rows of the style-embedding table (grows as speakers are added)."""
+    num_modes: int = 8
+    """M: pose modes of the cluster classifier and sub-generators of the decoder."""
+    decoder_channels: int = 16
+    """Channels per sub-generator in each grouped decoder block."""
+    decoder_blocks: int = 4
+    text_dim: int = 0
+    """Size of optional frame-aligned text features (0: audio only)."""
+    noise_dim: int = 16
+    """Size of the per-window noise input (MineGAN mines it)."""
+    disc_channels: list[int] = Field(default_factory=lambda: [64, 128])
+    style_encoder_channels: int = 64
+    kind: Literal["gesture-gan"] = "gesture-gan"
+
+    @field_validator("unet_levels")
+    @classmethod
+    def _levels_fit_window(cls, v: int, info) -> int:
+        window = info.data.get("window", WINDOW)
+        if v < 1 or window % (2**v):
+            raise ValueError(f"unet_levels={v}: window {window} must be divisible by 2**levels")
+        return v
+
+    def with_speakers(self, num_speakers: int) -> ModelConfig:
+        """The same architecture with a style table of ``num_speakers`` rows."""
+        return self.model_copy(update={"num_speakers": num_speakers})
+
+
+PRESETS: dict[str, dict] = {
+    # Small enough that pretraining takes minutes and adaptation seconds on 2 CPU cores.
+    "cpu": dict(
+        audio_channels=[16, 32, 64],
+        hidden=96,
+        unet_levels=3,
+        style_dim=8,
+        num_modes=8,
+        decoder_channels=16,
+        noise_dim=16,
+        disc_channels=[64, 128],
+        style_encoder_channels=64,
+    ),
+    # The published sizes: 256 channels, a 5-level U-Net, 10-d style, M = 8.
+    "paper": dict(
+        audio_channels=[64, 128, 256, 256],
+        hidden=256,
+        unet_levels=5,
+        style_dim=10,
+        num_modes=8,
+        decoder_channels=64,
+        noise_dim=100,
+        disc_channels=[256, 256],
+        style_encoder_channels=256,
+    ),
+}
+
+
+def preset_config(name: str, **overrides) -> ModelConfig:
+    """The :class:`ModelConfig` of a named preset (``cpu`` or ``paper``), with overrides.
+
+    Raises:
+        ConfigError: for an unknown preset name or an invalid override.
+    """
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    try:
+        return ModelConfig(preset=name, **{**PRESETS[name], **overrides})
+    except ValueError as err:
+        raise ConfigError(f"invalid model config for preset {name!r}: {err}") from None

@@ -1,0 +1,40 @@
+"""Pose modes: k-means on per-frame pose + velocity + speed features (SPEC 3, L_mix).
+
+The cluster classifier is trained to predict these labels, and the mode-F1 metric compares the
+modes of generated and real frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def mode_features(z: np.ndarray) -> np.ndarray:
+    """``(N, T, D)`` z-normalized pose windows → ``(N, T, 2D + 1)`` pose, velocity, speed."""
+    z = np.asarray(z, dtype=np.float32)
+    vel = np.concatenate([np.zeros_like(z[:, :1]), np.diff(z, axis=1)], axis=1)
+    speed = np.linalg.norm(vel, axis=-1, keepdims=True)
+    return np.concatenate([z, vel, speed], axis=-1)
+
+
+def fit_modes(z: np.ndarray, num_modes: int, seed: int = 0, max_frames: int = 50_000) -> np.ndarray:
+    """Fit ``num_modes`` k-means centers to the frames of ``(N, T, D)`` pose windows.
+
+    Returns:
+        ``(num_modes, 2D + 1)`` float32 centers.
+    """
+    from sklearn.cluster import KMeans
+
+    feats = mode_features(z).reshape(-1, 2 * z.shape[-1] + 1)
+    rng = np.random.default_rng(seed)
+    if len(feats) > max_frames:
+        feats = feats[rng.choice(len(feats), max_frames, replace=False)]
+    km = KMeans(n_clusters=num_modes, n_init=3, random_state=seed).fit(feats)
+    return km.cluster_centers_.astype(np.float32)
+
+
+def assign_modes(z: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Nearest-center mode label of every frame of ``(N, T, D)`` windows → ``(N, T)`` int64."""
+    feats = mode_features(z)
+    d = ((feats[..., None, :] - centers[None, None]) ** 2).sum(-1)
+    return d.argmin(-1).astype(np.int64)

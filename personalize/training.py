@@ -1,0 +1,555 @@
+"""The shared GAN training loop and source-model pretraining (SPEC 3, 5, 8).
+
+Every strategy and the pretraining run the same loop, drawn here as Avalanche draws its
+templates::
+
+    train(iterations)
+    ├── before_training
+    └── for each iteration
+        ├── before_iteration
+        ├── batch = batch_fn(loop)                 # strategies decide what a batch holds
+        ├── with probability d_prob: d_step(batch)
+        │   ├── before_d_step
+        │   ├── L_D = L1(D(real), 1) + L1(D(fake), 0) + CE(P(real), speaker)
+        │   └── after_d_step
+        ├── else: g_step(batch)
+        │   ├── before_g_step
+        │   ├── L_G = L_rec + w_adv L_adv + w_mix L_mix + w_id L_id + Σ plugin.g_losses
+        │   └── after_g_step
+        └── after_iteration
+    after_training
+
+Losses follow the published code: L_rec is an L1 on z-normalized poses; the adversarial loss is
+an L1 between the velocity discriminator's scores and 0/1 targets, its weight ramped up over the
+first part of training; gradients are clipped to norm 1. Under ``torchrun`` the generator and
+the critics are wrapped in DistributedDataParallel; every rank draws the same global batch and
+trains on its share, so results match one process with the same global batch.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict
+from torch import nn
+from torch.nn import functional as F
+
+from personalize.batching import Batch, WindowBank, merge_batches
+from personalize.data.experience import Experience, concat_windows
+from personalize.data.poses import PoseStats
+from personalize.errors import ConfigError, DataError
+from personalize.model import GestureModel, default_device, fit_modes, preset_config
+
+# ---------------------------------------------------------------------------------------------
+# Loss terms: the one place each is defined.
+
+
+def rec_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L_rec: L1 between generated and target z-normalized poses."""
+    return F.l1_loss(pred, target)
+
+
+def adv_generator_loss(scores_fake: torch.Tensor) -> torch.Tensor:
+    """L_adv for G: L1 between D's scores on generated poses and the 'real' target 1."""
+    return (scores_fake - 1).abs().mean()
+
+
+def adv_discriminator_loss(scores_real: torch.Tensor, scores_fake: torch.Tensor) -> torch.Tensor:
+    """D's loss: L1 to 1 on real and to 0 on generated poses."""
+    return 0.5 * ((scores_real - 1).abs().mean() + scores_fake.abs().mean())
+
+
+def mix_loss(mode_logits: torch.Tensor, modes: torch.Tensor) -> torch.Tensor:
+    """L_mix: cross-entropy of the cluster classifier against k-means mode labels."""
+    return F.cross_entropy(mode_logits, modes)
+
+
+def id_loss(style_logits: torch.Tensor, speaker: torch.Tensor) -> torch.Tensor:
+    """L_id: cross-entropy of the style encoder's speaker logits against the speaker id."""
+    return F.cross_entropy(style_logits, speaker)
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration.
+
+
+class LoopConfig(BaseModel):
+    """Settings of the GAN loop shared by pretraining and every strategy."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    iterations: int = 1000
+    batch_size: int = 32
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.5, 0.999)
+    grad_clip: float = 1.0
+    d_prob: float = 0.5
+    """Probability that an iteration is a D step (else a G step)."""
+    adv_weight: float = 1.0
+    adv_ramp: float = 0.3
+    """Fraction of the iterations over which the adversarial weight ramps from 0 to full."""
+    mix_weight: float = 1.0
+    id_weight: float = 0.1
+    noise_std: float = 1.0
+    """Std of the per-window noise drawn while training (0 disables it)."""
+    seed: int = 0
+
+
+@dataclass
+class GeneratorOutput:
+    """What one generator forward pass produced, for losses and plugins."""
+
+    poses: torch.Tensor
+    mode_logits: torch.Tensor
+    activations: list[torch.Tensor]
+    noise: torch.Tensor | None
+
+
+class LoopPlugin:
+    """Base class of loop plugins: override the hooks you need (all receive the loop)."""
+
+    def before_training(self, loop: GanLoop) -> None: ...
+    def after_training(self, loop: GanLoop) -> None: ...
+    def before_iteration(self, loop: GanLoop) -> None: ...
+    def after_iteration(self, loop: GanLoop) -> None: ...
+    def before_d_step(self, loop: GanLoop) -> None: ...
+    def after_d_step(self, loop: GanLoop) -> None: ...
+    def before_g_step(self, loop: GanLoop) -> None: ...
+    def after_g_step(self, loop: GanLoop) -> None: ...
+
+    def g_losses(
+        self, loop: GanLoop, batch: Batch, output: GeneratorOutput
+    ) -> dict[str, torch.Tensor]:
+        """Extra generator loss terms, added to L_G with weight 1 (already weighted)."""
+        return {}
+
+
+HOOKS = (
+    "before_training",
+    "after_training",
+    "before_iteration",
+    "after_iteration",
+    "before_d_step",
+    "after_d_step",
+    "before_g_step",
+    "after_g_step",
+)
+
+
+@dataclass
+class Distributed:
+    """This process's place in a ``torch.distributed`` job (rank 0 of 1 when alone)."""
+
+    rank: int = 0
+    world_size: int = 1
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    @classmethod
+    def from_env(cls) -> Distributed:
+        """Join the job ``torchrun`` describes in the environment, if any.
+
+        Uses NCCL on CUDA and gloo on CPU.
+        """
+        import torch.distributed as dist
+
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        if world <= 1:
+            return cls()
+        if not dist.is_initialized():
+            backend = "nccl" if torch.cuda.is_available() else "gloo"
+            dist.init_process_group(backend=backend)
+        return cls(rank=dist.get_rank(), world_size=dist.get_world_size())
+
+
+class _Critics(nn.Module):
+    """D and P behind one forward, so one DDP wrapper serves the D step."""
+
+    def __init__(self, discriminator: nn.Module, style_encoder: nn.Module):
+        super().__init__()
+        self.discriminator = discriminator
+        self.style_encoder = style_encoder
+
+    def forward(self, d_input: torch.Tensor, p_input: torch.Tensor):
+        return self.discriminator(d_input), self.style_encoder(p_input)
+
+
+class GanLoop:
+    """The training loop: one D or G step per iteration, hooks for plugins.
+
+    Args:
+        model: the model to train in place.
+        config: loop settings.
+        batch_fn: returns the next global batch; called once per iteration.
+        trainable: generator parameters to train (default: all of the generator).
+        train_critics: whether D and the style encoder are trained in D steps.
+        plugins: loop plugins, called in order.
+        dist: the distributed context (default: one process).
+    """
+
+    def __init__(
+        self,
+        model: GestureModel,
+        config: LoopConfig,
+        batch_fn: Callable[[GanLoop], Batch],
+        *,
+        trainable: Iterable[nn.Parameter] | None = None,
+        train_critics: bool = True,
+        plugins: Sequence[LoopPlugin] = (),
+        dist: Distributed | None = None,
+    ):
+        self.model = model
+        self.config = config
+        self.batch_fn = batch_fn
+        self.plugins = list(plugins)
+        self.dist = dist or Distributed()
+        self.device = model.device
+        self.generator = model.generator
+        self.critics = _Critics(model.discriminator, model.style_encoder)
+        params = list(trainable) if trainable is not None else list(self.generator.parameters())
+        if not params:
+            raise ConfigError("nothing to train: the trainable parameter set is empty")
+        self.g_params = params
+        self._frozen = [p for p in self.generator.parameters() if all(p is not q for q in params)]
+        self.train_critics = train_critics
+        self.g_opt = torch.optim.Adam(params, lr=config.lr, betas=config.betas)
+        self.d_opt = torch.optim.Adam(self.critics.parameters(), lr=config.lr, betas=config.betas)
+        self.sampler = torch.Generator().manual_seed(config.seed)
+        """Seeds batch sampling: identical on every rank."""
+        self.coin = np.random.default_rng(config.seed + 1)
+        self.iteration = 0
+        """Index of the current iteration."""
+        self.batch: Batch | None = None
+        """The current global batch."""
+        self.losses: dict[str, float] = {}
+        """Loss terms of the last step."""
+        self.history: list[dict[str, float]] = []
+        """Loss terms of every step, with the iteration and the step kind."""
+        self.g_module: nn.Module = self.generator
+        self.c_module: nn.Module = self.critics
+        if self.dist.enabled:
+            from torch.nn.parallel import DistributedDataParallel as DDP
+
+            for p in self._frozen:
+                p.requires_grad_(False)
+            self.g_module = DDP(self.generator)
+            self.c_module = DDP(self.critics)
+
+    # -- plugins ---------------------------------------------------------------------------
+    def _call(self, hook: str) -> None:
+        for plugin in self.plugins:
+            getattr(plugin, hook)(self)
+
+    # -- helpers strategies use ----------------------------------------------------------
+    @property
+    def adv_weight(self) -> float:
+        """Adversarial weight at this iteration (linear ramp)."""
+        ramp = max(1.0, self.config.adv_ramp * self.config.iterations)
+        return self.config.adv_weight * min(1.0, (self.iteration + 1) / ramp)
+
+    def draw_noise(self, n: int) -> torch.Tensor | None:
+        """Per-window training noise for ``n`` rows (seeded, identical on every rank)."""
+        dim = self.generator.config.noise_dim
+        if not dim or self.config.noise_std <= 0:
+            return None
+        return (torch.randn(n, dim, generator=self.sampler) * self.config.noise_std).to(
+            self.device
+        )
+
+    def generate(
+        self, batch: Batch, noise: torch.Tensor | None, module: nn.Module | None = None
+    ) -> GeneratorOutput:
+        """Run the generator on a batch, keeping decoder activations."""
+        module = module or self.generator
+        poses, logits, acts = module(
+            batch.audio, batch.speaker, batch.text, noise, with_activations=True
+        )
+        return GeneratorOutput(poses, logits, acts, noise)
+
+    def _local(self, batch: Batch, noise: torch.Tensor | None):
+        if not self.dist.enabled:
+            return batch, noise
+        rank, world = self.dist.rank, self.dist.world_size
+        local_noise = None if noise is None else noise[rank::world]
+        return batch.shard(rank, world), local_noise
+
+    def _clip_and_step(self, params: list[nn.Parameter], opt: torch.optim.Optimizer) -> float:
+        norm = torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip)
+        opt.step()
+        return float(norm)
+
+    # -- steps -----------------------------------------------------------------------------
+    def d_step(self, batch: Batch) -> dict[str, float]:
+        """Train D on real rows vs generated rows, and P on real rows."""
+        self._call("before_d_step")
+        if not self.train_critics:
+            self._call("after_d_step")
+            return {}
+        noise = self.draw_noise(len(batch))
+        batch, noise = self._local(batch, noise)
+        real = batch.real
+        self.d_opt.zero_grad(set_to_none=True)
+        if not bool(real.any()):
+            self._call("after_d_step")
+            return {}
+        real_batch = batch.select(real)
+        real_noise = None if noise is None else noise[real]
+        with torch.no_grad():
+            fake = self.generate(real_batch, real_noise).poses
+        n = len(real_batch)
+        scores, style_logits = self.c_module(
+            torch.cat([real_batch.target, fake]), real_batch.target
+        )
+        loss_d = adv_discriminator_loss(scores[:n], scores[n:])
+        loss_p = id_loss(style_logits, real_batch.speaker)
+        (loss_d + loss_p).backward()
+        self._clip_and_step(list(self.critics.parameters()), self.d_opt)
+        self._call("after_d_step")
+        return {"d": float(loss_d), "style_encoder": float(loss_p)}
+
+    def g_step(self, batch: Batch) -> dict[str, float]:
+        """Train the generator on every row: L_rec, L_adv on real rows, L_mix, L_id, plugins."""
+        self._call("before_g_step")
+        noise = self.draw_noise(len(batch))
+        batch, noise = self._local(batch, noise)
+        self.g_opt.zero_grad(set_to_none=True)
+        for p in self.critics.parameters():
+            p.requires_grad_(False)  # D and P are frozen for the generator's terms
+        try:
+            out = self.generate(batch, noise, self.g_module)
+            terms = self.generator_terms(batch, out)
+            for plugin in self.plugins:
+                terms.update(plugin.g_losses(self, batch, out))
+            total = sum(terms.values())
+            total.backward()
+        finally:
+            for p in self.critics.parameters():
+                p.requires_grad_(True)
+        self._clip_and_step(self.g_params, self.g_opt)
+        self._call("after_g_step")
+        return {k: float(v.detach()) for k, v in terms.items()}
+
+    def generator_terms(self, batch: Batch, out: GeneratorOutput) -> dict[str, torch.Tensor]:
+        """The standard generator terms (SPEC 3): L_rec, L_adv, L_mix, λ_id L_id."""
+        terms: dict[str, torch.Tensor] = {}
+        if batch.target is not None:
+            terms["rec"] = rec_loss(out.poses, batch.target)
+        real = batch.real
+        if bool(real.any()) and self.config.adv_weight > 0:
+            scores = self.model.discriminator(out.poses[real])
+            terms["adv"] = self.adv_weight * adv_generator_loss(scores)
+        if batch.modes is not None and self.config.mix_weight > 0:
+            terms["mix"] = self.config.mix_weight * mix_loss(out.mode_logits, batch.modes)
+        if self.config.id_weight > 0:
+            logits = self.model.style_encoder(out.poses)
+            terms["id"] = self.config.id_weight * id_loss(logits, batch.speaker)
+        return terms
+
+    # -- the loop --------------------------------------------------------------------------
+    def train(self, iterations: int | None = None, progress: bool | str = False) -> GanLoop:
+        """Run ``iterations`` iterations (default: the config's)."""
+        total = self.config.iterations if iterations is None else iterations
+        self.model.train()
+        self._call("before_training")
+        with _progress(progress if self.dist.rank == 0 else False, total) as advance:
+            for _ in range(total):
+                self._call("before_iteration")
+                self.batch = self.batch_fn(self)
+                is_d = self.coin.random() < self.config.d_prob
+                losses = self.d_step(self.batch) if is_d else self.g_step(self.batch)
+                self.losses = losses
+                if losses:
+                    self.history.append({"iteration": self.iteration, "d_step": is_d, **losses})
+                self._call("after_iteration")
+                self.iteration += 1
+                advance(losses)
+        self._call("after_training")
+        self.model.eval()
+        return self
+
+
+class _progress:
+    """A rich progress bar (or nothing) that shows the latest generator L_rec."""
+
+    def __init__(self, enabled: bool | str, total: int):
+        self.enabled = bool(enabled)
+        self.label = enabled if isinstance(enabled, str) else "training"
+        self.total = total
+
+    def __enter__(self):
+        if not self.enabled:
+            return lambda losses: None
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total}"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[info]}"),
+            transient=True,
+        )
+        self._bar.__enter__()
+        task = self._bar.add_task(self.label, total=self.total, info="")
+
+        def advance(losses: dict[str, float]) -> None:
+            info = f"L_rec {losses['rec']:.3f}" if "rec" in losses else None
+            if info:
+                self._bar.update(task, advance=1, info=info)
+            else:
+                self._bar.update(task, advance=1)
+
+        return advance
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self._bar.__exit__(*exc)
+        return False
+
+
+# ---------------------------------------------------------------------------------------------
+# Sampling several speakers' banks in one batch.
+
+
+def uniform_mix(banks: Sequence[WindowBank], batch_size: int) -> Callable[[GanLoop], Batch]:
+    """A batch function drawing windows uniformly from the union of ``banks``."""
+    sizes = torch.tensor([len(b) for b in banks], dtype=torch.float64)
+    if not len(banks) or sizes.sum() == 0:
+        raise DataError("no training windows to sample from")
+
+    def draw(loop: GanLoop) -> Batch:
+        which = torch.multinomial(sizes / sizes.sum(), batch_size, True, generator=loop.sampler)
+        parts = []
+        for i, bank in enumerate(banks):
+            n = int((which == i).sum())
+            if n:
+                parts.append(bank.sample(n, loop.sampler))
+        return merge_batches(parts)
+
+    return draw
+
+
+# ---------------------------------------------------------------------------------------------
+# Pretraining.
+
+
+@dataclass
+class PretrainResult:
+    """What :func:`pretrain` returns."""
+
+    model: GestureModel
+    stats: PoseStats
+    speakers: list[str]
+    """Style-table rows in order: row i belongs to speakers[i]."""
+    iterations: int
+    seconds: float
+    validation: dict[str, float] = field(default_factory=dict)
+    baseline: dict[str, float] = field(default_factory=dict)
+    """Scores of the mean-pose baseline on the same validation data."""
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def _as_list(train: Experience | Sequence[Experience]) -> list[Experience]:
+    items = [train] if isinstance(train, Experience) else list(train)
+    if not items:
+        raise DataError("pretraining needs at least one experience")
+    return items
+
+
+def audio_statistics(experiences: Sequence[Experience]) -> tuple[np.ndarray, np.ndarray]:
+    """Per-mel-band mean and std of the audio features (the encoder's input normalization)."""
+    feats = np.concatenate([c.audio for e in experiences for c in e.clips])
+    return feats.mean(0), np.maximum(feats.std(0), 1e-3)
+
+
+def pretrain(
+    train: Experience | Sequence[Experience],
+    *,
+    preset: str = "cpu",
+    iterations: int | None = None,
+    batch_size: int = 32,
+    lr: float = 5e-4,
+    seed: int = 0,
+    validation: Experience | Sequence[Experience] | None = None,
+    device: str | torch.device | None = None,
+    progress: bool | str = False,
+    dist: Distributed | None = None,
+    **model_overrides,
+) -> PretrainResult:
+    """Pretrain a source model on one or more high-resource speakers.
+
+    Fits the pose statistics, the audio normalization and the k-means pose modes on the
+    training data, then trains G, D and P with L_rec + L_adv + L_mix + λ_id L_id.
+
+    Args:
+        train: one experience per source speaker (row i of the style table is speaker i).
+        preset: model size preset (``cpu`` or ``paper``).
+        iterations: loop iterations (each a D or G step); default 3000 (``cpu``) or 4000.
+        batch_size: global batch size (split across ranks under torchrun).
+        lr: Adam learning rate.
+        seed: seeds initialization, sampling and noise: the same seed gives the same model.
+        validation: held-out experiences (same speakers) scored at the end with PCK/L1.
+        device: training device (default: CUDA when present, else CPU).
+        progress: show a rich progress bar (a string sets its label).
+        dist: distributed context (default: read from the torchrun environment).
+        **model_overrides: fields of :class:`ModelConfig` to override.
+
+    Returns:
+        A :class:`PretrainResult` with the trained model in eval mode.
+    """
+    from personalize.evaluation import evaluate_model, mean_pose_scores
+
+    experiences = _as_list(train)
+    names = [e.speaker for e in experiences]
+    if len(set(names)) != len(names):
+        raise DataError(f"pretraining experiences must be of distinct speakers, got {names}")
+    dist = dist or Distributed.from_env()
+    device = torch.device(device) if device else default_device()
+    if dist.enabled and device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    torch.manual_seed(seed)
+    windows = [e.windows() for e in experiences]
+    stats = PoseStats.fit(concat_windows(windows).poses)
+    config = preset_config(preset, num_speakers=len(experiences), **model_overrides)
+    if experiences[0].has_text and not config.text_dim:
+        config = config.model_copy(update={"text_dim": experiences[0].text_dim})
+    model = GestureModel(config)
+    mean, std = audio_statistics(experiences)
+    model.generator.audio_mean.copy_(torch.from_numpy(mean))
+    model.generator.audio_std.copy_(torch.from_numpy(std))
+    z_all = np.concatenate([stats.encode(w.poses) for w in windows])
+    model.mode_centers.copy_(torch.from_numpy(fit_modes(z_all, config.num_modes, seed=seed)))
+    model.to(device)
+    centers = model.mode_centers.cpu().numpy()
+    banks = [
+        WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)
+    ]
+    iterations = iterations if iterations is not None else (3000 if preset == "cpu" else 4000)
+    loop_config = LoopConfig(iterations=iterations, batch_size=batch_size, lr=lr, seed=seed)
+    start = time.perf_counter()
+    loop = GanLoop(model, loop_config, uniform_mix(banks, batch_size), dist=dist)
+    loop.train(progress=progress)
+    seconds = time.perf_counter() - start
+    result = PretrainResult(
+        model=model, stats=stats, speakers=names, iterations=iterations, seconds=seconds,
+        history=loop.history,
+    )  # fmt: skip
+    if validation is not None:
+        vals = _as_list(validation)
+        scores = [evaluate_model(model, stats, v, names.index(v.speaker)) for v in vals]
+        result.validation = _mean_dicts(scores)
+        result.baseline = _mean_dicts([mean_pose_scores(stats, v) for v in vals])
+    return result
+
+
+def _mean_dicts(items: list[dict[str, float]]) -> dict[str, float]:
+    keys = items[0].keys()
+    return {k: float(np.mean([d[k] for d in items])) for k in keys if not math.isnan(items[0][k])}

@@ -1,0 +1,193 @@
+"""What a learning strategy is: a registered name, a pydantic config and one method.
+
+A strategy consumes one experience (plus whatever memory its definition allows, SPEC 5) and
+moves the agent's model from G_{j-1} to G_j in place. The agent handles everything else:
+copies, versions, the registry, storage and evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict
+
+from personalize.batching import WindowBank
+from personalize.data.experience import WINDOW, Experience, Windows
+from personalize.data.poses import PoseStats
+from personalize.model import GestureModel
+from personalize.training import GanLoop, LoopConfig, LoopPlugin
+
+Keeps = Literal["nothing", "inputs", "real data"]
+
+
+class StrategyConfig(BaseModel):
+    """Settings every strategy has (SPEC 5 defaults, CPU-sized iteration count)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    iterations: int = 600
+    """Loop iterations (each a D or a G step). The published setting is 4000."""
+    batch_size: int = 32
+    lr: float = 1e-4
+    seed: int = 0
+    adv_weight: float = 1.0
+    mix_weight: float = 1.0
+    id_weight: float = 0.1
+
+    def loop_config(self, **overrides) -> LoopConfig:
+        """The shared loop's settings for this strategy."""
+        base = dict(
+            iterations=self.iterations,
+            batch_size=self.batch_size,
+            lr=self.lr,
+            seed=self.seed,
+            adv_weight=self.adv_weight,
+            mix_weight=self.mix_weight,
+            id_weight=self.id_weight,
+            adv_ramp=0.0,  # the pretrained discriminator is reused: no ramp needed
+        )
+        return LoopConfig(**{**base, **overrides})
+
+
+@dataclass
+class SpeakerMemory:
+    """What the agent keeps for one learned speaker (never more than its strategy allows)."""
+
+    speaker: str
+    row: int
+    kind: Keeps
+    tensors: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the stored tensors."""
+        return int(sum(a.nbytes for a in self.tensors.values()))
+
+    def windows(self) -> Windows:
+        """The stored windows (poses zero-filled when only inputs are kept)."""
+        audio = self.tensors["audio"]
+        poses = self.tensors.get("poses")
+        if poses is None:
+            poses = np.zeros((len(audio), 64, 52, 2), np.float32)
+        return Windows(audio=audio, poses=poses, text=self.tensors.get("text"))
+
+
+@dataclass
+class LearningContext:
+    """Everything a strategy may use to learn one speaker.
+
+    Attributes:
+        model: the model to train in place (the agent's working copy of G_{j-1}).
+        previous: a frozen copy of G_{j-1} (same weights as ``model`` at the start).
+        stats: the agent's pose statistics.
+        experience: the new speaker's training data.
+        speaker: the new speaker's name.
+        row: the new speaker's style-table row (already added).
+        old_rows: style rows of every speaker known before this one (source speakers too).
+        memory: what the agent kept of earlier speakers, by name.
+        device: the training device.
+        progress: show a progress bar.
+    """
+
+    model: GestureModel
+    previous: GestureModel
+    stats: PoseStats
+    experience: Experience
+    speaker: str
+    row: int
+    old_rows: list[int]
+    memory: dict[str, SpeakerMemory]
+    device: torch.device
+    progress: bool | str = False
+
+    def new_bank(self) -> WindowBank:
+        """The new speaker's training windows, z-normalized and mode-labelled."""
+        return WindowBank(
+            self.experience.windows(),
+            self.stats,
+            self.row,
+            self.model.mode_centers.cpu().numpy(),
+            device=self.device,
+        )
+
+
+@dataclass
+class StrategyOutcome:
+    """What a strategy reports back to the agent."""
+
+    iterations: int
+    history: list[dict[str, float]] = field(default_factory=list)
+    memory: dict[str, SpeakerMemory] = field(default_factory=dict)
+    """The memory the agent should keep afterwards for every speaker (replaces the old)."""
+
+
+class Strategy:
+    """Base class: subclasses set ``name``, ``keeps``, ``Config`` and implement ``learn``."""
+
+    name: ClassVar[str] = ""
+    keeps: ClassVar[Keeps] = "nothing"
+    """What the strategy keeps of old speakers (SPEC 5 table)."""
+    Config: ClassVar[type[StrategyConfig]] = StrategyConfig
+    summary: ClassVar[str] = ""
+
+    def __init__(self, config: StrategyConfig | None = None, **settings):
+        if config is not None and settings:
+            raise TypeError("pass either a config or keyword settings, not both")
+        self.config = config if config is not None else self.Config(**settings)
+
+    def learn(self, ctx: LearningContext) -> StrategyOutcome:
+        raise NotImplementedError
+
+    # -- helpers shared by the strategies -------------------------------------------------
+    def trainable(self, model: GestureModel) -> list[torch.nn.Parameter]:
+        """Parameters trained by default: the whole generator."""
+        return list(model.generator.parameters())
+
+    def run_loop(
+        self,
+        ctx: LearningContext,
+        batch_fn,
+        *,
+        trainable: list[torch.nn.Parameter] | None = None,
+        plugins: list[LoopPlugin] = (),
+        train_critics: bool = True,
+        **loop_overrides,
+    ) -> GanLoop:
+        """Run the shared GAN loop on ``ctx.model`` with this strategy's settings."""
+        trainable = self.trainable(ctx.model) if trainable is None else trainable
+        for p in ctx.model.generator.parameters():
+            p.requires_grad_(False)
+        for p in trainable:
+            p.requires_grad_(True)
+        loop = GanLoop(
+            ctx.model,
+            self.config.loop_config(**loop_overrides),
+            batch_fn,
+            trainable=trainable,
+            train_critics=train_critics,
+            plugins=list(plugins),
+        )
+        try:
+            loop.train(progress=ctx.progress)
+        finally:
+            for p in ctx.model.generator.parameters():
+                p.requires_grad_(True)
+        return loop
+
+    def new_memory(self, ctx: LearningContext) -> dict[str, SpeakerMemory]:
+        """Keep what ``keeps`` allows of the new speaker, and everything already kept."""
+        memory = dict(ctx.memory)
+        if self.keeps == "nothing":
+            return memory
+        # Whole non-overlapping windows: the distinct data, not the hop-5 training views.
+        w = ctx.experience.windows(hop=WINDOW)
+        tensors = {"audio": w.audio}
+        if w.text is not None:
+            tensors["text"] = w.text
+        if self.keeps == "real data":
+            tensors["poses"] = w.poses
+        memory[ctx.speaker] = SpeakerMemory(ctx.speaker, ctx.row, self.keeps, tensors)
+        return memory
