@@ -1,0 +1,188 @@
+"""personalize.render writes the files it promises, and fails clearly (SPEC 7 plots)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import personalize
+from personalize import render
+from personalize.errors import ConfigError, PoseError
+
+pytest.importorskip("matplotlib")
+Image = pytest.importorskip("PIL.Image")
+
+GIF_MAGIC = (b"GIF87a", b"GIF89a")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _clip(frames: int = 8, seed: int = 0) -> np.ndarray:
+    """A moving skeleton in PATS units, with an absolute neck position."""
+    rng = np.random.default_rng(seed)
+    base = rng.normal(0.0, 80.0, size=(52, 2))
+    drift = np.cumsum(rng.normal(0.0, 5.0, size=(frames, 52, 2)), axis=0)
+    poses = base + drift
+    poses[:, 0] = (640.0, 360.0)
+    return poses
+
+
+def _frames_and_size(path: Path) -> tuple[int, tuple[int, int]]:
+    with Image.open(path) as image:
+        return image.n_frames, image.size
+
+
+# ----------------------------------------------------------------------------- import
+
+
+def test_import_does_not_load_matplotlib() -> None:
+    root = Path(personalize.__file__).resolve().parents[1]
+    code = (
+        "import sys, personalize.render, personalize.metrics; "
+        "print(sorted(m for m in ('matplotlib', 'imageio', 'PIL') if m in sys.modules))"
+    )
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
+    }
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    assert out.stdout.strip() == "[]"
+
+
+def test_missing_matplotlib_says_what_to_install(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    with pytest.raises(render.RenderDependencyError, match=r"personalize\[render\]"):
+        render.render_animation(_clip(), tmp_path / "a.gif")
+    with pytest.raises(ImportError):  # RenderDependencyError is an ImportError
+        render.forgetting_plot({"a": [100.0, 90.0]}, tmp_path / "f.png")
+
+
+# ----------------------------------------------------------------------------- animation
+
+
+def test_gif_has_one_frame_per_pose_frame(tmp_path: Path) -> None:
+    out = render.render_animation(_clip(8), tmp_path / "clip.gif", title="oliver", size=96)
+    assert out == tmp_path / "clip.gif"
+    assert out.read_bytes()[:6] in GIF_MAGIC
+    frames, (width, height) = _frames_and_size(out)
+    assert frames == 8
+    assert width == 96
+
+
+def test_gif_of_a_still_pose_keeps_every_frame(tmp_path: Path) -> None:
+    still = np.repeat(_clip(1), 5, axis=0)
+    out = render.render_animation(still, tmp_path / "still.gif", size=64)
+    assert _frames_and_size(out)[0] == 5  # the clock text makes every frame distinct
+
+
+def test_side_by_side_with_truth(tmp_path: Path) -> None:
+    out = render.render_animation(
+        _clip(6, seed=1), tmp_path / "pair.gif", truth=_clip(6, seed=2), size=96
+    )
+    frames, (width, _) = _frames_and_size(out)
+    assert frames == 6
+    assert width == 2 * 96
+
+
+def test_torch_and_flat_layout_accepted(tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    from personalize.data.poses import as_flat
+
+    out = render.render_animation(torch.tensor(_clip(3)), tmp_path / "t.gif", size=64)
+    assert _frames_and_size(out)[0] == 3
+    out = render.render_animation(as_flat(_clip(3)), tmp_path / "f.gif", size=64)
+    assert _frames_and_size(out)[0] == 3
+
+
+def test_animation_bad_input_raises(tmp_path: Path) -> None:
+    with pytest.raises(PoseError):
+        render.render_animation(np.zeros((4, 51, 2)), tmp_path / "a.gif")
+    with pytest.raises(PoseError, match="one clip"):
+        render.render_animation(np.zeros((2, 4, 52, 2)), tmp_path / "a.gif")
+    with pytest.raises(PoseError, match="same length"):
+        render.render_animation(_clip(4), tmp_path / "a.gif", truth=_clip(5))
+    nan = _clip(4)
+    nan[1, 3, 0] = np.nan
+    with pytest.raises(PoseError, match="NaN"):
+        render.render_animation(nan, tmp_path / "a.gif")
+    with pytest.raises(PoseError, match="empty"):
+        render.render_animation(np.zeros((0, 52, 2)), tmp_path / "a.gif")
+    with pytest.raises(ConfigError, match=".gif"):
+        render.render_animation(_clip(4), tmp_path / "a.avi")
+    with pytest.raises(ConfigError):
+        render.render_animation(_clip(4), tmp_path / "a.gif", fps=0)
+    assert not list(tmp_path.iterdir())
+
+
+def test_mp4_needs_an_encoder_or_writes_one(tmp_path: Path) -> None:
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        with pytest.raises(render.RenderDependencyError, match=r"\.gif"):
+            render.render_animation(_clip(4), tmp_path / "a.mp4", size=64)
+        return
+    out = render.render_animation(_clip(4), tmp_path / "a.mp4", size=64)
+    assert out.read_bytes()[4:8] == b"ftyp"
+
+
+# ----------------------------------------------------------------------------- plots
+
+
+def test_hand_heatmap_png(tmp_path: Path) -> None:
+    generated = {"oliver": _clip(20, seed=1), "maher": _clip(20, seed=2)[None]}
+    truth = {"maher": _clip(30, seed=3), "oliver": _clip(30, seed=4)}
+    out = render.hand_heatmap(generated, tmp_path / "hands.png", truth_by_name=truth, bins=16)
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    single = render.hand_heatmap(
+        {"oliver": _clip(20)}, tmp_path / "sub" / "one.png", joint="hand_root"
+    )
+    assert single.read_bytes()[:8] == PNG_MAGIC
+    with Image.open(out) as two_rows, Image.open(single) as one_row:
+        assert two_rows.size[0] > one_row.size[0]
+        assert two_rows.size[1] > one_row.size[1]
+
+
+def test_hand_heatmap_bad_input(tmp_path: Path) -> None:
+    with pytest.raises(PoseError):
+        render.hand_heatmap({}, tmp_path / "h.png")
+    with pytest.raises(PoseError):
+        render.hand_heatmap({"a": np.zeros((3, 50, 2))}, tmp_path / "h.png")
+    with pytest.raises(ConfigError, match="same speakers"):
+        render.hand_heatmap({"a": _clip()}, tmp_path / "h.png", truth_by_name={"b": _clip()})
+    with pytest.raises(ConfigError, match="joint"):
+        render.hand_heatmap({"a": _clip()}, tmp_path / "h.png", joint="elbow")
+
+
+def test_speed_histogram_png(tmp_path: Path) -> None:
+    generated = {"cdiffgan": _clip(20, seed=1), "replay": _clip(20, seed=2)}
+    out = render.speed_histogram(generated, _clip(25, seed=3), tmp_path / "speed.png")
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    real = {"cdiffgan": _clip(10), "replay": _clip(10)[None]}
+    out = render.speed_histogram(generated, real, tmp_path / "speed2.png", title="speeds")
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    with pytest.raises(ConfigError, match="replay"):
+        render.speed_histogram(generated, {"cdiffgan": _clip()}, tmp_path / "x.png")
+    with pytest.raises(PoseError):
+        render.speed_histogram({"a": _clip(1)}, _clip(), tmp_path / "x.png")
+
+
+def test_forgetting_plot_png(tmp_path: Path) -> None:
+    curves = {"maher": np.array([np.nan, 100.0, 80.0]), "chemistry": [np.nan, np.nan, 100.0]}
+    out = render.forgetting_plot(
+        curves, tmp_path / "forget.png", experiences=["oliver", "maher", "chemistry"]
+    )
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    with pytest.raises(ConfigError, match="labels"):
+        render.forgetting_plot(curves, tmp_path / "x.png", experiences=["a"])
+    with pytest.raises(ConfigError):
+        render.forgetting_plot({"a": np.zeros((2, 2))}, tmp_path / "x.png")
+    with pytest.raises(ConfigError):
+        render.forgetting_plot({}, tmp_path / "x.png")
