@@ -214,7 +214,9 @@ class GanLoop:
         self.device = model.device
         self.generator = model.generator
         self.critics = _Critics(model.discriminator, model.style_encoder)
-        params = list(trainable) if trainable is not None else list(self.generator.parameters())
+        params = (
+            list(trainable) if trainable is not None else self.generator.trainable_parameters()
+        )
         if not params:
             raise ConfigError("nothing to train: the trainable parameter set is empty")
         self.g_params = params
@@ -313,7 +315,7 @@ class GanLoop:
         (loss_d + loss_p).backward()
         self._clip_and_step(list(self.critics.parameters()), self.d_opt)
         self._call("after_d_step")
-        return {"d": float(loss_d), "style_encoder": float(loss_p)}
+        return {"d": float(loss_d.detach()), "style_encoder": float(loss_p.detach())}
 
     def g_step(self, batch: Batch) -> dict[str, float]:
         """Train the generator on every row: L_rec, L_adv on real rows, L_mix, L_id, plugins."""

@@ -144,7 +144,7 @@ class Strategy:
     # -- helpers shared by the strategies -------------------------------------------------
     def trainable(self, model: GestureModel) -> list[torch.nn.Parameter]:
         """Parameters trained by default: the whole generator."""
-        return list(model.generator.parameters())
+        return model.generator.trainable_parameters()
 
     def run_loop(
         self,
@@ -158,6 +158,7 @@ class Strategy:
     ) -> GanLoop:
         """Run the shared GAN loop on ``ctx.model`` with this strategy's settings."""
         trainable = self.trainable(ctx.model) if trainable is None else trainable
+        before = {p: p.requires_grad for p in ctx.model.generator.parameters()}
         for p in ctx.model.generator.parameters():
             p.requires_grad_(False)
         for p in trainable:
@@ -173,8 +174,8 @@ class Strategy:
         try:
             loop.train(progress=ctx.progress)
         finally:
-            for p in ctx.model.generator.parameters():
-                p.requires_grad_(True)
+            for p, flag in before.items():
+                p.requires_grad_(flag)
         return loop
 
     def new_memory(self, ctx: LearningContext) -> dict[str, SpeakerMemory]:

@@ -21,3 +21,49 @@ def pats_root() -> Path:
     if not (root / "processed").is_dir():
         pytest.skip(f"PATS fixture not found at {root}")
     return root
+
+
+# -- a small corpus and a small pretrained agent, shared by the model, agent, strategy and
+# -- CLI tests (built once per session; tests that change an agent copy it first) ---------
+
+TINY_CORPUS = dict(seed=0, source_minutes=4.0, target_minutes=2.5, test_minutes=1.0)
+TINY_PRETRAIN_ITERATIONS = 400
+
+
+@pytest.fixture(scope="session")
+def tiny_corpus():
+    """A seeded synthetic corpus: a 4-minute source speaker and 4 small targets."""
+    from personalize import synthetic
+
+    return synthetic.make_corpus(**TINY_CORPUS)
+
+
+@pytest.fixture(scope="session")
+def tiny_agent_session(tiny_corpus):
+    """A source model pretrained briefly on the tiny corpus (do not modify: use tiny_agent)."""
+    import torch
+
+    from personalize import Agent
+
+    torch.manual_seed(0)
+    return Agent.pretrain(
+        tiny_corpus.source.train, iterations=TINY_PRETRAIN_ITERATIONS, seed=0, device="cpu"
+    )
+
+
+@pytest.fixture
+def tiny_agent(tiny_agent_session):
+    """A private copy of the tiny pretrained agent, safe to change."""
+    import copy
+
+    return copy.deepcopy(tiny_agent_session)
+
+
+@pytest.fixture(scope="session")
+def tiny_agent_dir(tiny_agent_session, tmp_path_factory):
+    """The tiny agent saved to a directory (read-only use: copy it with shutil.copytree)."""
+    import copy
+
+    path = tmp_path_factory.mktemp("agents") / "tiny"
+    copy.deepcopy(tiny_agent_session).save(path)
+    return path

@@ -112,6 +112,11 @@ class Generator(nn.Module):
         self.encoder = AudioEncoder(config)
         self.style = nn.Embedding(config.num_speakers, config.style_dim)
         nn.init.normal_(self.style.weight, std=0.1)
+        # Per-speaker latent added to the noise input: zero unless a strategy (MineGAN) sets
+        # the speaker's mined latent, so that deterministic generation keeps its effect.
+        self.latent = nn.Embedding(config.num_speakers, max(config.noise_dim, 1))
+        nn.init.zeros_(self.latent.weight)
+        self.latent.weight.requires_grad_(False)
         extra = config.style_dim + config.noise_dim
         self.text_proj = nn.Conv1d(config.text_dim, h, 1) if config.text_dim else None
         self.fuse = nn.Conv1d(h + extra, h, 1)
@@ -147,8 +152,8 @@ class Generator(nn.Module):
         style = self.style(speaker)[:, :, None].expand(b, -1, frames)
         parts = [x, style]
         if self.config.noise_dim:
-            if noise is None:
-                noise = x.new_zeros(b, self.config.noise_dim)
+            latent = self.latent(speaker)
+            noise = latent if noise is None else noise + latent
             parts.append(noise[:, :, None].expand(b, -1, frames))
         x = self.unet(self.fuse(torch.cat(parts, dim=1)))
         x = torch.cat([x, style], dim=1)
@@ -208,6 +213,10 @@ class Generator(nn.Module):
             return poses, ctx.mode_logits, activations
         return poses, ctx.mode_logits
 
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """Every parameter gradient training may change (all but the mined latent table)."""
+        return [p for name, p in self.named_parameters() if not name.startswith("latent.")]
+
     # -- speakers --------------------------------------------------------------------------
     def add_speaker(self, init: str | int = "mean") -> int:
         """Grow the style table by one row and return its index; existing rows keep values.
@@ -225,6 +234,11 @@ class Generator(nn.Module):
         table = nn.Embedding(old.shape[0] + 1, old.shape[1]).to(old.device, old.dtype)
         table.weight.data = torch.cat([old, row.clone()], dim=0)
         self.style = table
+        lat = self.latent.weight.data
+        latent = nn.Embedding(lat.shape[0] + 1, lat.shape[1]).to(lat.device, lat.dtype)
+        latent.weight.data = torch.cat([lat, torch.zeros_like(lat[:1])], dim=0)
+        latent.weight.requires_grad_(False)
+        self.latent = latent
         self.config = self.config.with_speakers(table.num_embeddings)
         return table.num_embeddings - 1
 
