@@ -35,6 +35,6 @@ def fit_modes(z: np.ndarray, num_modes: int, seed: int = 0, max_frames: int = 50
 
 def assign_modes(z: np.ndarray, centers: np.ndarray) -> np.ndarray:
     """Nearest-center mode label of every frame of ``(N, T, D)`` windows → ``(N, T)`` int64."""
-    feats = mode_features(z)
-    d = ((feats[..., None, :] - centers[None, None]) ** 2).sum(-1)
-    return d.argmin(-1).astype(np.int64)
+    from personalize.metrics import assign_modes as nearest_center
+
+    return nearest_center(mode_features(z), centers)

@@ -1,0 +1,299 @@
+"""Running the benchmark protocol: cells of (strategy, seed), resumable (SPEC 7).
+
+Output folder layout::
+
+    OUT/
+      config.json                         # the BenchmarkConfig (a resumed run must match it)
+      source/                             # the pretrained source agent (built once)
+      cells/<strategy>/seed<k>/
+        agent/                            # the agent while the cell runs (removed when done)
+        steps.json                        # one entry per finished experience: R rows, times
+        poses_exp<i>.npz                  # generated held-out poses after experience i
+      cells/<strategy>/seed<k>.json       # the finished cell
+      report.json, report.md, plots/      # written by personalize.benchmark.report
+
+A killed run resumes from its finished cells and, inside a cell, from its last finished
+experience (the cell's agent directory commits every experience atomically).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from personalize.data.experience import WINDOW, Experience
+from personalize.errors import ConfigError, DataError
+
+METRICS = ("pck", "fid", "l1", "w1_speed")
+"""Metrics recorded in R matrices."""
+
+PATS_ORDER = ("oliver", "maher", "chemistry", "ytch_prof", "lec_evol")
+"""The published order on PATS: the source speaker, then the four new speakers."""
+
+PUBLISHED: dict[str, dict[str, float]] = {
+    # SPEC 7 / thesis Table 6.1, 2 minutes per speaker, PATS.
+    "diffgan": {"fid": 350.3, "pck": 0.20, "forget_fid": 343.3, "forget_pck": 0.16},
+    "mergan-jtr": {"fid": 171.9, "pck": 0.17, "forget_fid": 158.6, "forget_pck": 0.08},
+    "mergan-ra": {"fid": 309.1, "pck": 0.25, "forget_fid": 271.8, "forget_pck": 0.10},
+    "cdiffgan": {"fid": 114.9, "pck": 0.35, "forget_fid": 16.2, "forget_pck": 0.00},
+    "replay": {"fid": 90.5, "pck": 0.35, "forget_fid": 0.6, "forget_pck": 0.01},
+    "joint": {"fid": 22.0, "pck": 0.40, "forget_fid": 5.6, "forget_pck": 0.01},
+}
+"""Published Average Final FID/PCK and Average Forgetting FID/PCK at 2 minutes."""
+
+DEFAULT_STRATEGIES = (
+    "finetune", "minegan", "replay", "mergan-jtr", "mergan-ra", "diffgan", "cdiffgan", "joint",
+)  # fmt: skip
+
+
+class BenchmarkConfig(BaseModel):
+    """What a benchmark run does."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    strategies: list[str] = Field(default_factory=lambda: list(DEFAULT_STRATEGIES))
+    minutes: float = 2.0
+    """Minutes of data per new speaker (2 or 10 in the published protocol)."""
+    seeds: list[int] = Field(default_factory=lambda: [0, 1, 2])
+    """Seeds of the low-resource subsets (and of each strategy's training)."""
+    iterations: int | None = None
+    """Iterations per experience for every strategy (None: each strategy's default)."""
+    pretrain_iterations: int | None = None
+    """Source-model iterations (None: the preset's default)."""
+    preset: str = "cpu"
+    data: str | None = None
+    """A PATS root or a speaker-folder data dir; None uses the synthetic corpus."""
+    corpus_seed: int = 0
+    corpus_sizes: dict[str, float] = Field(default_factory=dict)
+    """Overrides of the synthetic corpus sizes (``source_minutes``, ``target_minutes``, ...)."""
+    source: str | None = None
+    """Source speaker (default: the corpus's source, or oliver on PATS)."""
+    targets: list[str] | None = None
+    """New speakers in order (default: the corpus's four targets, or the PATS order)."""
+    strategy_settings: dict[str, dict] = Field(default_factory=dict)
+    """Per-strategy settings, e.g. ``{"replay": {"capacity": 56}}``."""
+
+
+@dataclass
+class BenchmarkData:
+    """The source speaker's train/test data and the targets' (train, test) in order."""
+
+    source_train: Experience
+    source_test: Experience | None
+    targets: list[tuple[str, Experience, Experience]]
+
+
+def load_benchmark_data(config: BenchmarkConfig) -> BenchmarkData:
+    """Load the synthetic corpus (default) or a PATS / speaker-folder root."""
+    if config.data is None:
+        from personalize import synthetic
+
+        corpus = synthetic.make_corpus(seed=config.corpus_seed, **config.corpus_sizes)
+        by_name = {s.name: s for s in corpus.speakers}
+        source = by_name[config.source or corpus.source.name]
+        names = config.targets or [t.name for t in corpus.targets]
+        unknown = [n for n in names if n not in by_name]
+        if unknown:
+            raise ConfigError(f"unknown target speakers {unknown}; corpus has {sorted(by_name)}")
+        return BenchmarkData(
+            source.train, source.test, [(n, by_name[n].train, by_name[n].test) for n in names]
+        )
+    from personalize.data.speaker_dir import load_speaker
+
+    root = Path(config.data)
+    is_pats = (root / "processed").is_dir()
+    source = config.source or (PATS_ORDER[0] if is_pats else None)
+    names = config.targets or (list(PATS_ORDER[1:]) if is_pats else None)
+    if source is None or not names:
+        raise ConfigError("a speaker-folder data dir needs --source and --targets")
+
+    def split(name: str, which: str) -> Experience:
+        return load_speaker(root, name, which)
+
+    return BenchmarkData(
+        split(source, "train"),
+        split(source, "test"),
+        [(n, split(n, "train"), split(n, "test")) for n in names],
+    )
+
+
+def _read_json(path: Path):
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _write_json(path: Path, value) -> None:
+    from personalize.storage import atomic_write
+
+    atomic_write(path, json.dumps(value, indent=2, sort_keys=True).encode())
+
+
+def _source_agent(config: BenchmarkConfig, data: BenchmarkData, out: Path, progress: bool):
+    from personalize.agent import Agent
+
+    path = out / "source"
+    if (path / "manifest.json").is_file():
+        return Agent.load(path, device="cpu")
+    agent = Agent.pretrain(
+        data.source_train,
+        preset=config.preset,
+        iterations=config.pretrain_iterations,
+        seed=config.corpus_seed,
+        validation=data.source_test,
+        progress="pretraining the source model" if progress else False,
+    )
+    tmp = out / "source.partial"
+    shutil.rmtree(tmp, ignore_errors=True)
+    agent.save(tmp)
+    tmp.rename(path)
+    return Agent.load(path)
+
+
+def _evaluate_all(agent, learned: list[tuple[str, Experience]], m: int):
+    """One row of every R matrix (NaN for speakers not learned yet) and the generated poses."""
+    from personalize.evaluation import evaluate_model, evaluation_windows
+    from personalize.inference import generate_for_windows
+
+    row = {k: [float("nan")] * m for k in METRICS}
+    poses = {}
+    for j, (name, test) in enumerate(learned):
+        spk_row = agent.registry.get(name).row
+        scores = evaluate_model(agent.model, agent.stats, test, spk_row)
+        for k in METRICS:
+            row[k][j] = float(scores[k])
+        windows = evaluation_windows(test)
+        poses[name] = generate_for_windows(agent.model, agent.stats, windows, spk_row).reshape(
+            -1, 52, 2
+        )
+    return row, poses
+
+
+def run_cell(
+    config: BenchmarkConfig,
+    data: BenchmarkData,
+    strategy: str,
+    seed: int,
+    out: Path,
+    progress: bool = False,
+) -> dict:
+    """Run (or resume) one strategy × seed: every target in order; returns the cell record."""
+    from personalize.agent import Agent
+
+    cell_dir = out / "cells" / strategy / f"seed{seed}"
+    done = out / "cells" / strategy / f"seed{seed}.json"
+    finished = _read_json(done)
+    if finished is not None:
+        return finished
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    steps: list[dict] = _read_json(cell_dir / "steps.json") or []
+    agent_dir = cell_dir / "agent"
+    m = len(data.targets)
+    if len(steps) == m:
+        return _finish_cell(strategy, seed, data, steps, done, agent_dir)
+    if steps and (agent_dir / "manifest.json").is_file():
+        agent = Agent.load(agent_dir)
+        learned_names = [s.name for s in agent.speakers]
+        steps = [s for s in steps if s["speaker"] in learned_names]
+    else:
+        steps = []
+        shutil.rmtree(agent_dir, ignore_errors=True)
+        agent = Agent.load(out / "source")
+        agent.save(agent_dir)
+    settings = dict(config.strategy_settings.get(strategy, {}))
+    settings.setdefault("seed", seed)
+    if config.iterations is not None:
+        settings.setdefault("iterations", config.iterations)
+    for i, (name, train, _) in enumerate(data.targets):
+        if i < len(steps):
+            continue
+        if name in agent.registry and i >= len(steps):
+            # Learned and committed, but the step record was lost in a crash: redo cleanly.
+            agent.rollback(agent.history[-2]["version"])
+        subset = train.subset(minutes=config.minutes, seed=seed)
+        label = f"{strategy} seed {seed}: {name} ({i + 1}/{m})" if progress else False
+        report = agent.learn_speaker(name, subset, strategy=strategy, progress=label, **settings)
+        learned = [(n, t) for n, _, t in data.targets[: i + 1]]
+        row, poses = _evaluate_all(agent, learned, m)
+        np.savez_compressed(cell_dir / f"poses_exp{i}.npz", **poses)
+        steps.append(
+            {
+                "speaker": name,
+                "seconds": report.seconds,
+                "iterations": report.iterations,
+                "losses": report.losses,
+                "memory_bytes": report.memory_bytes,
+                "keeps": agent.registry.get(name).memory_kind,
+                "config": report.config,
+                "row": row,
+            }
+        )
+        _write_json(cell_dir / "steps.json", steps)
+    return _finish_cell(strategy, seed, data, steps, done, agent_dir)
+
+
+def _finish_cell(strategy, seed, data, steps, done: Path, agent_dir: Path) -> dict:
+    record = {
+        "strategy": strategy,
+        "seed": seed,
+        "speakers": [n for n, _, _ in data.targets],
+        "R": {k: [s["row"][k] for s in steps] for k in METRICS},
+        "seconds": [s["seconds"] for s in steps],
+        "memory_bytes": steps[-1]["memory_bytes"],
+        "keeps": steps[-1]["keeps"],
+        "config": steps[-1]["config"],
+    }
+    _write_json(done, record)
+    shutil.rmtree(agent_dir, ignore_errors=True)  # the cell is done; keep the JSON and poses
+    return record
+
+
+def run_benchmark(
+    config: BenchmarkConfig | None = None,
+    out: str | Path = "benchmark-out",
+    *,
+    progress: bool = False,
+    report: bool = True,
+) -> dict:
+    """Run every (strategy, seed) cell, resuming finished ones, and write the report.
+
+    Raises:
+        ConfigError: if ``out`` holds a run with a different configuration, or a strategy is
+            unknown.
+    """
+    import strategies
+
+    config = config or BenchmarkConfig()
+    for name in config.strategies:
+        strategies.get_strategy(name)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    saved = _read_json(out / "config.json")
+    current = config.model_dump(mode="json")
+    if saved is not None and saved != current:
+        raise ConfigError(
+            f"{out} holds a benchmark run with another configuration; use a new --out or the "
+            "same options to resume it"
+        )
+    _write_json(out / "config.json", current)
+    data = load_benchmark_data(config)
+    for name, train, _ in data.targets:
+        if train.num_windows(WINDOW, WINDOW) < round(config.minutes * 60 * 15 / WINDOW):
+            raise DataError(f"speaker {name!r} has less than {config.minutes} min of train data")
+    start = time.perf_counter()
+    _source_agent(config, data, out, progress)
+    cells = [
+        run_cell(config, data, strategy, seed, out, progress)
+        for strategy in config.strategies
+        for seed in config.seeds
+    ]
+    result = {"config": current, "cells": cells, "seconds": time.perf_counter() - start}
+    if report:
+        from personalize.benchmark.report import write_report
+
+        write_report(result, out, data)
+    return result

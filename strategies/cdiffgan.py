@@ -1,0 +1,118 @@
+"""``cdiffgan`` — DiffGAN + reminiscences + crossmodal alignment (SPEC 5, thesis ch. 6).
+
+C-DiffGAN learns speaker j after speakers 1..j-1 without keeping any of their poses:
+
+- Reminiscences: the agent keeps the *input* windows (audio, and text if any) of every old
+  speaker's experience — never poses. Each batch of 32 takes 32 // j windows of the new speaker
+  and fills the rest with old speakers' input windows, whose targets are pseudo poses
+  G_{j-1}(X_old, e) of the frozen previous generator.
+- L_ccf = ‖G_j(X_old, e) − G_{j-1}(X_old, e)‖₁ on those windows (crossmodal alignment).
+- D and L_adv see only the new speaker's real samples; L_rec and L_ccf cover all samples.
+- Total: L_gen (L_rec + L_adv + L_mix + L_id) + L_diffgan (L_diff + L_shift) + L_ccf.
+
+Notes on the implementation:
+- j counts the speakers with reminiscences plus the new one; old speakers learned by a
+  strategy that kept no inputs (or the source speaker, whose data the agent does not keep) have
+  no reminiscences and are not rehearsed.
+- Pseudo poses come from G_{j-1} with zero noise, its deterministic output — the poses users
+  get from it. With the L1 reconstruction loss, L_rec on a remembered row equals L_ccf, so the
+  two terms (both in the definition) give remembered rows twice the weight of L_ccf alone.
+- Old speakers' windows are drawn uniformly from all remembered windows.
+"""
+
+from __future__ import annotations
+
+import torch
+from pydantic import Field
+
+from personalize.batching import Batch, WindowBank, merge_batches
+from personalize.model import assign_modes
+from personalize.training import GanLoop, GeneratorOutput, LoopPlugin
+from strategies.base import LearningContext, StrategyOutcome
+from strategies.diffgan import DiffGAN, DiffGANConfig
+from strategies.registry import register
+
+
+class CDiffGANConfig(DiffGANConfig):
+    """Settings of ``cdiffgan``: DiffGAN's, plus the alignment weight."""
+
+    ccf_weight: float = Field(1.0, ge=0)
+    """Weight of L_ccf."""
+
+
+def ccf_loss(current: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
+    """L_ccf = ‖G_j(X_old, e) − G_{j-1}(X_old, e)‖₁ (mean over elements)."""
+    return (current - previous).abs().mean()
+
+
+class CrossmodalAlignment(LoopPlugin):
+    """Adds L_ccf on the remembered (non-real) rows of each G step."""
+
+    def __init__(self, weight: float):
+        self.weight = weight
+
+    def g_losses(
+        self, loop: GanLoop, batch: Batch, output: GeneratorOutput
+    ) -> dict[str, torch.Tensor]:
+        old = ~batch.real
+        if not bool(old.any()) or self.weight == 0:
+            return {}
+        return {"ccf": self.weight * ccf_loss(output.poses[old], batch.target[old])}
+
+
+class Reminiscences:
+    """Old speakers' input windows, relabelled by the frozen previous generator on demand."""
+
+    def __init__(self, ctx: LearningContext):
+        self.previous = ctx.previous
+        self.centers = ctx.model.mode_centers.cpu().numpy()
+        self.banks = [
+            WindowBank(m.windows(), ctx.stats, m.row, keep_poses=False, real=False,
+                       device=ctx.device)
+            for m in ctx.memory.values()
+            if "audio" in m.tensors and m.row in ctx.old_rows
+        ]  # fmt: skip
+        sizes = torch.tensor([len(b) for b in self.banks], dtype=torch.float64)
+        self.weights = sizes / sizes.sum() if self.banks else sizes
+
+    def __len__(self) -> int:
+        return len(self.banks)
+
+    @torch.no_grad()
+    def sample(self, n: int, generator: torch.Generator) -> Batch:
+        """``n`` remembered windows with pseudo targets G_{j-1}(X_old, e)."""
+        which = torch.multinomial(self.weights, n, True, generator=generator)
+        parts = [
+            bank.sample(int((which == i).sum()), generator)
+            for i, bank in enumerate(self.banks)
+            if int((which == i).sum())
+        ]
+        batch = merge_batches(parts)
+        pseudo, _ = self.previous.generator(batch.audio, batch.speaker, batch.text)
+        modes = torch.from_numpy(assign_modes(pseudo.cpu().numpy(), self.centers))
+        return batch.with_target(pseudo, modes.to(pseudo.device))
+
+
+@register
+class CDiffGAN(DiffGAN):
+    name = "cdiffgan"
+    keeps = "inputs"
+    Config = CDiffGANConfig
+    summary = "DiffGAN + reminiscences of old speakers' inputs + crossmodal alignment."
+
+    def learn(self, ctx: LearningContext) -> StrategyOutcome:
+        bank = ctx.new_bank()
+        memories = Reminiscences(ctx)
+        j = len(memories) + 1
+        batch_size = self.config.batch_size
+        n_new = batch_size // j if len(memories) else batch_size
+
+        def draw(loop: GanLoop) -> Batch:
+            new = bank.sample(n_new, loop.sampler)
+            if n_new == batch_size:
+                return new
+            return merge_batches([new, memories.sample(batch_size - n_new, loop.sampler)])
+
+        plugins = [*self.plugins(ctx), CrossmodalAlignment(self.config.ccf_weight)]
+        loop = self.run_loop(ctx, draw, plugins=plugins)
+        return StrategyOutcome(self.config.iterations, loop.history, self.new_memory(ctx))

@@ -1,0 +1,93 @@
+"""The benchmark on a reduced run: structure of the report, R-matrix arithmetic, resuming."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from personalize import metrics
+from personalize.benchmark import BenchmarkConfig, run_benchmark, summarize
+from personalize.errors import ConfigError
+
+SMALL = dict(
+    strategies=["finetune", "cdiffgan"],
+    seeds=[0],
+    iterations=8,
+    pretrain_iterations=20,
+    targets=["oliver", "maher"],
+    corpus_sizes=dict(source_minutes=4.0, target_minutes=2.5, test_minutes=1.0),
+    strategy_settings={"cdiffgan": {"shift_steps": 3}},
+)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    result = run_benchmark(BenchmarkConfig(**SMALL), out)
+    return out, result
+
+
+def test_report_structure_and_r_matrices(small_run):
+    out, result = small_run
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["summary"]) == {"finetune", "cdiffgan"}
+    for cell in report["cells"]:
+        for key in ("pck", "fid", "l1", "w1_speed"):
+            r = np.array(cell["R"][key], dtype=float)
+            assert r.shape == (2, 2)
+            assert np.isnan(r[0, 1])  # maher is not learned after the first experience
+            assert np.all(np.isfinite(r[np.tril_indices(2)]))
+        assert len(cell["seconds"]) == 2
+    assert (out / "report.md").read_text().count("| finetune |") == 1
+
+
+def test_summary_matches_the_r_matrix_arithmetic(small_run):
+    _, result = small_run
+    summary = summarize(result)
+    for cell in result["cells"]:
+        pck = np.array(cell["R"]["pck"], dtype=float)
+        fid = np.array(cell["R"]["fid"], dtype=float)
+        entry = summary[cell["strategy"]]["mean"]
+        assert entry["final_pck"] == pytest.approx(np.mean(pck[-1]))
+        assert entry["forget_pck"] == pytest.approx(pck[0, 0] - pck[1, 0])
+        assert entry["final_fid"] == pytest.approx(metrics.average_final(fid))
+        assert entry["forget_fid"] == pytest.approx(fid[1, 0] - fid[0, 0])
+    assert summary["cdiffgan"]["keeps"] == "inputs"
+    assert summary["cdiffgan"]["mean"]["memory_bytes"] > 0
+    assert summary["finetune"]["mean"]["memory_bytes"] == 0
+
+
+def test_finished_cells_are_not_run_again(small_run, monkeypatch):
+    out, result = small_run
+    from personalize.agent import Agent
+
+    def fail(*args, **kwargs):
+        raise AssertionError("a finished cell was trained again")
+
+    monkeypatch.setattr(Agent, "learn_speaker", fail)
+    again = run_benchmark(BenchmarkConfig(**SMALL), out)
+    assert again["cells"] == result["cells"]
+
+
+def test_an_interrupted_cell_resumes_from_its_recorded_experiences(
+    small_run, tmp_path, monkeypatch
+):
+    import shutil
+
+    from personalize.agent import Agent
+
+    out, result = small_run
+    copy = tmp_path / "bench"
+    shutil.copytree(out, copy)
+    (copy / "cells" / "finetune" / "seed0.json").unlink()  # killed before the cell closed
+    monkeypatch.setattr(Agent, "learn_speaker", lambda *a, **k: pytest.fail("retrained"))
+    again = run_benchmark(BenchmarkConfig(**SMALL), copy, report=False)
+    assert again["cells"][0]["R"] == result["cells"][0]["R"]
+
+
+def test_a_different_configuration_is_refused(small_run):
+    out, _ = small_run
+    with pytest.raises(ConfigError, match="another configuration"):
+        run_benchmark(BenchmarkConfig(**{**SMALL, "iterations": 9}), out)

@@ -1,0 +1,159 @@
+"""Defining properties of ``diffgan`` and ``cdiffgan`` (SPEC 5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from strategies.cdiffgan import ccf_loss
+from strategies.diffgan import diff_loss, optimize_shift, shift_mask, trainable_parameters
+
+FAST = dict(iterations=16, shift_steps=5)
+
+
+def _exp(corpus, i):
+    target = corpus.targets[i]
+    return target.name, target.train.subset(minutes=1, seed=0)
+
+
+def test_shift_mask_keeps_exactly_k_time_steps():
+    torch.manual_seed(0)
+    z = torch.randn(3, 16, 64)
+    z_star = z + torch.randn(3, 16, 64)
+    mask = shift_mask(z, z_star, k=10)
+    assert mask.shape == (3, 1, 64)
+    assert torch.all(mask.sum(dim=-1) == 10)
+    assert set(mask.unique().tolist()) <= {0.0, 1.0}
+    # The kept steps are the ones with the largest channel-mean shift.
+    score = (z - z_star).abs().mean(1)
+    kept = score[mask[:, 0].bool()].view(3, 10)
+    dropped = score[~mask[:, 0].bool()].view(3, 54)
+    assert torch.all(kept.min(dim=1).values >= dropped.max(dim=1).values)
+
+
+def test_diff_loss_is_zero_when_z_star_equals_the_activation(tiny_agent):
+    gen = tiny_agent.model.generator
+    audio = torch.randn(2, 427, 64)
+    _, logits, acts = gen(audio, torch.zeros(2, dtype=torch.long), with_activations=True)
+    z_l = acts[4]
+    z_hat = gen.decoder[3](acts[3].detach())  # recomputed from the detached input
+    mask = shift_mask(z_l, z_l + 1.0, k=10)
+    assert float(diff_loss(z_l.detach(), z_hat, mask)) == 0.0
+    assert float(diff_loss(z_l.detach() + 1.0, z_hat, mask)) == pytest.approx(10 / 64)
+
+
+def test_shift_optimization_moves_towards_the_target(tiny_agent):
+    gen = tiny_agent.model.generator
+    torch.manual_seed(0)
+    audio = torch.randn(2, 427, 64)
+    target = torch.randn(2, 64, 96)
+    _, logits, acts = gen(audio, torch.zeros(2, dtype=torch.long), with_activations=True)
+    z_l = acts[4].detach()
+    before = (gen.head(z_l, logits) - target).abs().mean()
+    z_star = optimize_shift(tiny_agent.model, z_l, logits, target, 3, steps=30, lr=1.0)
+    after = (gen.head(z_star, logits) - target).abs().mean()
+    assert float(after) < float(before)
+    assert all(p.grad is None for p in gen.parameters())  # weights stay frozen
+
+
+def test_diffgan_leaves_parameters_outside_the_trainable_set_bit_identical(
+    tiny_agent, tiny_corpus
+):
+    before = {k: v.clone() for k, v in tiny_agent.model.generator.state_dict().items()}
+    name, exp = _exp(tiny_corpus, 0)
+    tiny_agent.learn_speaker(name, exp, strategy="diffgan", **FAST)
+    gen = tiny_agent.model.generator
+    blocks = ["decoder", "output", "cluster", "style"]
+    trained = {id(p) for p in trainable_parameters(tiny_agent.model, blocks)}
+    changed = []
+    for key, param in gen.named_parameters():
+        if key.startswith("style.") or key.startswith("latent."):
+            continue  # the tables grew by one row; compared row-wise below
+        same = torch.equal(param, before[key])
+        if id(param) not in trained:
+            assert same, f"{key} is outside the trainable set but changed"
+        elif not same:
+            changed.append(key)
+    assert changed, "no trainable parameter changed"
+    # diffgan trains only on the new speaker, so the old rows of both tables are untouched.
+    for table in ("style.weight", "latent.weight"):
+        old = before[table]
+        assert torch.equal(gen.state_dict()[table][: len(old)], old)
+    assert torch.equal(
+        gen.state_dict()["encoder.project.weight"], before["encoder.project.weight"]
+    )
+
+
+def test_cdiffgan_keeps_inputs_only_and_balances_batches(tiny_agent, tiny_corpus):
+    import strategies.cdiffgan as cd
+
+    for i in range(2):
+        name, exp = _exp(tiny_corpus, i)
+        tiny_agent.learn_speaker(name, exp, strategy="cdiffgan", **FAST)
+    for name in (tiny_corpus.targets[0].name, tiny_corpus.targets[1].name):
+        memory = tiny_agent.memory[name]
+        assert memory.kind == "inputs"
+        assert "audio" in memory.tensors and "poses" not in memory.tensors
+        assert tiny_agent.registry.get(name).memory_bytes == memory.nbytes > 0
+
+    # Third speaker: j = 3, so each batch holds 32 // 3 = 10 new-speaker windows, and the
+    # discriminator only ever sees those (real + generated in D steps, generated in G steps).
+    seen_batches, d_inputs = [], []
+    original = cd.CDiffGAN.run_loop
+
+    def spy_run_loop(self, ctx, batch_fn, **kw):
+        def spying(loop):
+            batch = batch_fn(loop)
+            seen_batches.append(batch)
+            return batch
+
+        handle = ctx.model.discriminator.register_forward_hook(
+            lambda mod, args, out: d_inputs.append(args[0].shape[0])
+        )
+        try:
+            return original(self, ctx, spying, **kw)
+        finally:
+            handle.remove()
+
+    cd.CDiffGAN.run_loop = spy_run_loop
+    try:
+        name, exp = _exp(tiny_corpus, 2)
+        tiny_agent.learn_speaker(name, exp, strategy="cdiffgan", **FAST)
+    finally:
+        cd.CDiffGAN.run_loop = original
+    new_row = tiny_agent.registry.get(name).row
+    assert seen_batches
+    for batch in seen_batches:
+        assert len(batch) == 32
+        assert int(batch.real.sum()) == 32 // 3
+        assert torch.all(batch.speaker[batch.real] == new_row)
+        assert not torch.any(batch.speaker[~batch.real] == new_row)
+    assert d_inputs and set(d_inputs) <= {32 // 3, 2 * (32 // 3)}
+
+
+def test_ccf_loss_is_an_l1():
+    a = torch.zeros(2, 64, 96)
+    assert float(ccf_loss(a, a)) == 0.0
+    assert float(ccf_loss(a + 0.5, a)) == pytest.approx(0.5)
+
+
+def test_remembered_pseudo_targets_come_from_the_previous_generator(tiny_agent, tiny_corpus):
+    from strategies.cdiffgan import Reminiscences
+
+    name, exp = _exp(tiny_corpus, 0)
+    tiny_agent.learn_speaker(name, exp, strategy="cdiffgan", **FAST)
+    from strategies.base import LearningContext
+
+    model = tiny_agent.model
+    ctx = LearningContext(
+        model=model.clone(), previous=model, stats=tiny_agent.stats, experience=exp,
+        speaker="next", row=model.num_speakers, old_rows=[0, 1], memory=tiny_agent.memory,
+        device=model.device,
+    )  # fmt: skip
+    rem = Reminiscences(ctx)
+    batch = rem.sample(4, torch.Generator().manual_seed(0))
+    expected, _ = model.generator(batch.audio, batch.speaker, batch.text)
+    assert torch.allclose(batch.target, expected)
+    assert not bool(batch.real.any())
+    assert np.all(batch.speaker.numpy() == 1)
