@@ -22,6 +22,11 @@ SMALL = dict(
 )
 
 
+def _same(a, b) -> bool:
+    # JSON text comparison: the R matrices hold NaN for unlearned cells, and NaN != NaN.
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
@@ -68,7 +73,7 @@ def test_finished_cells_are_not_run_again(small_run, monkeypatch):
 
     monkeypatch.setattr(Agent, "learn_speaker", fail)
     again = run_benchmark(BenchmarkConfig(**SMALL), out)
-    assert again["cells"] == result["cells"]
+    assert _same(again["cells"], result["cells"])
 
 
 def test_an_interrupted_cell_resumes_from_its_recorded_experiences(
@@ -84,7 +89,7 @@ def test_an_interrupted_cell_resumes_from_its_recorded_experiences(
     (copy / "cells" / "finetune" / "seed0.json").unlink()  # killed before the cell closed
     monkeypatch.setattr(Agent, "learn_speaker", lambda *a, **k: pytest.fail("retrained"))
     again = run_benchmark(BenchmarkConfig(**SMALL), copy, report=False)
-    assert again["cells"][0]["R"] == result["cells"][0]["R"]
+    assert _same(again["cells"][0]["R"], result["cells"][0]["R"])
 
 
 def test_a_different_configuration_is_refused(small_run):
