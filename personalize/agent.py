@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
@@ -30,6 +31,7 @@ from personalize.errors import AgentStorageError, ConfigError, DataError, Person
 from personalize.evaluation import evaluate_model
 from personalize.inference import generate_sequence
 from personalize.model import GestureModel, ModelConfig, default_device
+from personalize.model.adapters import AdaptedGenerator, SpeakerAdapter, base_fingerprint
 from personalize.registry import Registry, SpeakerRecord, validate_speaker_name
 from personalize.storage import (
     BLOBS,
@@ -87,6 +89,59 @@ def _read_tensors(data: bytes, what: str) -> dict[str, torch.Tensor]:
         raise AgentStorageError(f"{what} is not a valid safetensors file: {err}") from None
 
 
+class SpeakerCard(BaseModel):
+    """The JSON card of a speaker pack."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: str = "personalize-speaker-pack"
+    format_version: int = 1
+    speaker: str
+    base_fingerprint: str
+    rank: int
+    blocks: list[str]
+    alpha: float
+    data_seconds: float = 0.0
+    metrics: dict[str, float] = Field(default_factory=dict)
+    license: str = ""
+    data_source: str = ""
+    learned_at: str = ""
+    strategy_config: dict[str, Any] = Field(default_factory=dict)
+
+
+def read_pack(path: str | Path) -> tuple[SpeakerCard, dict[str, torch.Tensor]]:
+    """The card and tensors of a speaker pack (never unpickles).
+
+    Raises:
+        AgentStorageError: for a missing, corrupt or foreign file.
+    """
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise AgentStorageError(f"speaker pack {str(path)!r} does not exist")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except Exception as err:  # noqa: BLE001 - safetensors raises several types
+        raise AgentStorageError(f"{path} is not a safetensors speaker pack: {err}") from None
+    if "personalize.card" not in meta:
+        raise AgentStorageError(f"{path} has no speaker card; it is not a personalize pack")
+    try:
+        card = SpeakerCard.model_validate_json(meta["personalize.card"])
+    except ValueError as err:
+        raise AgentStorageError(f"{path} has an invalid speaker card: {err}") from None
+    return card, tensors
+
+
+def _adapter_from(generator, record, tensors):
+    cfg = record.strategy_config
+    return SpeakerAdapter.from_tensors(
+        generator, record.row, tensors, int(cfg["rank"]), list(cfg["blocks"]), float(cfg["alpha"])
+    ).eval()
+
+
 def _loss_summary(history: list[dict[str, float]]) -> dict[str, float]:
     if not history:
         return {}
@@ -116,6 +171,8 @@ class Agent:
         self.registry = registry
         self.memory: dict[str, Any] = dict(memory or {})
         """What strategies kept of each speaker (name → SpeakerMemory)."""
+        self.adapters: dict[str, Any] = {}
+        """Private per-speaker adapters (name → SpeakerAdapter), for ``adapter`` speakers."""
         self.path: Path | None = None
         """The directory this agent commits to (None until saved or loaded)."""
         self._versions: list[VersionRecord] = []
@@ -216,6 +273,11 @@ class Agent:
             tensors = _read_tensors(fetch(blob), f"memory of {name}")
             arrays = {k: v.numpy() for k, v in tensors.items()}
             self.memory[name] = SpeakerMemory(name, spk.row, spk.memory_kind, arrays)
+        self.adapters = {}
+        for name, blob in record.adapters.items():
+            spk = self.registry.get(name)
+            tensors = _read_tensors(fetch(blob), f"adapter of {name}")
+            self.adapters[name] = _adapter_from(self.model.generator, spk, tensors)
 
     # -- versions and storage -----------------------------------------------------------
     def _fetch(self, name: str) -> bytes:
@@ -236,6 +298,7 @@ class Agent:
         weights = put(_tensor_bytes(self.model.state_tensors()))
         stats = put(_tensor_bytes(self.stats.to_tensors()))
         memory = {name: put(_tensor_bytes(m.tensors)) for name, m in self.memory.items()}
+        adapters = {name: put(_tensor_bytes(a.tensors())) for name, a in self.adapters.items()}
         record = VersionRecord(
             version=(self._versions[-1].version + 1) if self._versions else 1,
             created=datetime.now(UTC).isoformat(),
@@ -244,6 +307,7 @@ class Agent:
             weights=weights,
             stats=stats,
             memory=memory,
+            adapters=adapters,
             registry=self.registry.model_copy(deep=True),
         )
         return record, blobs
@@ -295,7 +359,10 @@ class Agent:
                     )
             checksums: dict[str, str] = {}
             for record in self._versions:
-                names = [record.weights, record.stats, *record.memory.values()]
+                names = [
+                    record.weights, record.stats, *record.memory.values(),
+                    *record.adapters.values(),
+                ]  # fmt: skip
                 for name in names:
                     name_on_disk, digest = write_blob(root, self._fetch(name))
                     checksums[name_on_disk] = digest
@@ -349,6 +416,7 @@ class Agent:
         record = self.registry.get(name)
         self.registry.remove(name)
         self.memory.pop(name, None)
+        self.adapters.pop(name, None)
         rows = [s.row for s in self.registry.speakers]
         with torch.no_grad():
             table = self.model.generator.style.weight
@@ -438,7 +506,11 @@ class Agent:
         outcome = plugin.learn(ctx)
         seconds = time.perf_counter() - start
         work.eval()
-        scores = evaluate_model(work, self.stats, held_out, row) if held_out is not None else {}
+        adapter = outcome.adapter
+        gen = AdaptedGenerator(work.generator, adapter) if adapter is not None else None
+        scores = (
+            evaluate_model(work, self.stats, held_out, row, gen) if held_out is not None else {}
+        )
 
         # Everything below only swaps in finished objects: the commit is the last step.
         registry = self.registry.model_copy(deep=True)
@@ -453,6 +525,7 @@ class Agent:
                 metrics=scores,
                 memory_kind=kept.kind if kept else "nothing",
                 memory_bytes=kept.nbytes if kept else 0,
+                adapter_bytes=adapter.nbytes if adapter is not None else 0,
                 data_source=experience.source,
                 license=license,
             ),
@@ -462,12 +535,16 @@ class Agent:
             m = outcome.memory.get(record.name)
             record.memory_bytes = m.nbytes if m else 0
             record.memory_kind = m.kind if m else "nothing"
-        old = (self.model, self.registry, self.memory)
+        adapters = {k: v for k, v in self.adapters.items() if k != name}
+        if adapter is not None:
+            adapters[name] = adapter
+        old = (self.model, self.registry, self.memory, self.adapters)
         self.model, self.registry, self.memory = work, registry, dict(outcome.memory)
+        self.adapters = adapters
         try:
             self._commit(f"learn {name}")
         except BaseException:
-            self.model, self.registry, self.memory = old
+            self.model, self.registry, self.memory, self.adapters = old
             raise
         return LearningReport(
             speaker=name,
@@ -517,14 +594,189 @@ class Agent:
             raise ConfigError("pass exactly one of audio or features")
         if features is None:
             features = audio_features(audio, sample_rate)
-        poses = generate_sequence(self.model, self.stats, features, row, text)
+        poses = generate_sequence(
+            self.model, self.stats, features, row, text, self._generator_for(speaker)
+        )
         return self.stats.encode(poses) if normalized else poses
 
     def evaluate(self, experience: Experience, speaker: str | None = None) -> dict[str, float]:
         """Score the agent on held-out data: ``{"pck", "l1", "fid", "w1_speed", "w1_accel"}``."""
+        name = speaker or experience.speaker
         return evaluate_model(
-            self.model, self.stats, experience, self._row(speaker or experience.speaker)
+            self.model, self.stats, experience, self._row(name), self._generator_for(name)
         )
+
+    def _generator_for(self, speaker: str):
+        """The generator for one speaker: the shared one, or seen through its adapter."""
+        adapter = self.adapters.get(speaker)
+        return AdaptedGenerator(self.model.generator, adapter) if adapter is not None else None
+
+    # -- speaker packs (adapter speakers) -----------------------------------------------
+    def export_speaker(self, name: str, path: str | Path) -> Path:
+        """Write an adapter speaker as a pack: one safetensors file with a JSON card.
+
+        The card (in the file's metadata) names the speaker, the base-model fingerprint, the
+        rank and blocks, the data duration, the metrics and the licence/consent note.
+
+        Raises:
+            ConfigError: if the speaker was not learned with the ``adapter`` strategy.
+        """
+        record = self.registry.get(name)
+        adapter = self.adapters.get(name)
+        if adapter is None:
+            raise ConfigError(
+                f"speaker {name!r} lives in the shared weights ({record.strategy}); only "
+                "speakers learned with strategy='adapter' can be exported as packs"
+            )
+        card = SpeakerCard(
+            speaker=name,
+            base_fingerprint=base_fingerprint(self.model.generator),
+            rank=adapter.rank,
+            blocks=adapter.blocks,
+            alpha=adapter.alpha,
+            data_seconds=record.data_seconds,
+            metrics=record.metrics,
+            license=record.license,
+            data_source=record.data_source,
+            learned_at=record.learned_at,
+            strategy_config=record.strategy_config,
+        )
+        path = Path(path)
+        tensors = {k: v for k, v in adapter.tensors().items()}
+        data = save_safetensors(tensors, metadata={"personalize.card": card.model_dump_json()})
+        from personalize.storage import atomic_write
+
+        atomic_write(path, data)
+        return path
+
+    def import_speaker(
+        self, path: str | Path, *, name: str | None = None, replace: bool = False
+    ) -> SpeakerRecord:
+        """Add the speaker of a pack made by :meth:`export_speaker` for the same base model.
+
+        Raises:
+            AgentStorageError: if the file is not a valid pack.
+            ConfigError: if the pack was made for another base model, or the name is taken.
+        """
+        card, tensors = read_pack(path)
+        mine = base_fingerprint(self.model.generator)
+        if card.base_fingerprint != mine:
+            raise ConfigError(
+                f"pack {str(path)!r} was made for another base model (fingerprint "
+                f"{card.base_fingerprint[:12]}…, this agent's base is {mine[:12]}…); "
+                "import it into an agent that shares its source model"
+            )
+        name = validate_speaker_name(name or card.speaker)
+        if name in self.registry and not replace:
+            raise ConfigError(f"speaker {name!r} already exists; pass replace=True (--replace)")
+        work = self.model.clone()
+        row = work.add_speaker("mean")
+        try:
+            adapter = SpeakerAdapter.from_tensors(
+                work.generator, row, tensors, card.rank, card.blocks, card.alpha
+            )
+        except ConfigError as err:
+            raise AgentStorageError(f"pack {str(path)!r} does not fit this model: {err}") from None
+        record = SpeakerRecord(
+            name=name, row=row, strategy="adapter", strategy_config=card.strategy_config,
+            data_seconds=card.data_seconds, metrics=card.metrics, data_source=card.data_source,
+            license=card.license, adapter_bytes=adapter.nbytes,
+        )  # fmt: skip
+        self._install_adapter(work, record, adapter, f"import {name}", replace)
+        return record
+
+    def import_speakers(self, paths: Sequence[str | Path]) -> list[SpeakerRecord]:
+        """Import several packs as one new version: all of them, or (on any error) none.
+
+        Raises:
+            AgentStorageError, ConfigError: naming the first pack that cannot be imported;
+                the agent is then unchanged.
+        """
+        packs = [(Path(p), *read_pack(p)) for p in paths]
+        mine = base_fingerprint(self.model.generator)
+        names = [card.speaker for _, card, _ in packs]
+        for path, card, _ in packs:
+            if card.base_fingerprint != mine:
+                raise ConfigError(
+                    f"pack {str(path)!r} was made for another base model; nothing was imported"
+                )
+            validate_speaker_name(card.speaker)
+            if card.speaker in self.registry or names.count(card.speaker) > 1:
+                raise ConfigError(
+                    f"speaker {card.speaker!r} of {str(path)!r} already exists or is repeated; "
+                    "nothing was imported"
+                )
+        work = self.model.clone()
+        registry = self.registry.model_copy(deep=True)
+        adapters = dict(self.adapters)
+        records = []
+        for path, card, tensors in packs:
+            row = work.add_speaker("mean")
+            try:
+                adapter = SpeakerAdapter.from_tensors(
+                    work.generator, row, tensors, card.rank, card.blocks, card.alpha
+                )
+            except ConfigError as err:
+                raise AgentStorageError(
+                    f"pack {str(path)!r} does not fit this model: {err}; nothing was imported"
+                ) from None
+            record = SpeakerRecord(
+                name=card.speaker, row=row, strategy="adapter",
+                strategy_config=card.strategy_config, data_seconds=card.data_seconds,
+                metrics=card.metrics, data_source=card.data_source, license=card.license,
+                adapter_bytes=adapter.nbytes,
+            )  # fmt: skip
+            registry.add(record)
+            adapters[card.speaker] = adapter.eval()
+            records.append(record)
+        old = (self.model, self.registry, self.adapters)
+        self.model, self.registry, self.adapters = work, registry, adapters
+        try:
+            self._commit(f"import {', '.join(names)}")
+        except BaseException:
+            self.model, self.registry, self.adapters = old
+            raise
+        return records
+
+    def blend_speakers(self, name: str, first: str, second: str, weight: float = 0.5):
+        """A new speaker whose style interpolates two adapter speakers' (exactly, in weights).
+
+        ``weight`` 0 gives ``first``, 1 gives ``second``; the blend is (1 − w)·ΔW₁ + w·ΔW₂ on
+        every adapted weight and the same mix of the two style rows.
+        """
+        if not 0.0 <= weight <= 1.0:
+            raise ConfigError(f"blend weight must be in [0, 1], got {weight}")
+        a, b = (self.adapters.get(s) for s in (first, second))
+        for speaker, adapter in ((first, a), (second, b)):
+            self.registry.get(speaker)
+            if adapter is None:
+                raise ConfigError(f"speaker {speaker!r} has no adapter; blend adapter speakers")
+        validate_speaker_name(name)
+        if name in self.registry:
+            raise ConfigError(f"speaker {name!r} already exists")
+        work = self.model.clone()
+        row = work.add_speaker("mean")
+        mix = a.blended(b, weight, row)
+        record = SpeakerRecord(
+            name=name, row=row, strategy="adapter",
+            strategy_config={"blend": [first, second], "weight": weight, "rank": mix.rank,
+                             "blocks": mix.blocks, "alpha": mix.alpha},
+            data_source=f"blend of {first} and {second}", adapter_bytes=mix.nbytes,
+        )  # fmt: skip
+        self._install_adapter(work, record, mix, f"blend {name}", False)
+        return record
+
+    def _install_adapter(self, work, record, adapter, action: str, replace: bool) -> None:
+        registry = self.registry.model_copy(deep=True)
+        registry.add(record, replace=replace)
+        adapters = {**self.adapters, record.name: adapter}
+        old = (self.model, self.registry, self.adapters)
+        self.model, self.registry, self.adapters = work, registry, adapters
+        try:
+            self._commit(action)
+        except BaseException:
+            self.model, self.registry, self.adapters = old
+            raise
 
     def __repr__(self) -> str:
         where = f", path={str(self.path)!r}" if self.path else ""

@@ -16,7 +16,11 @@ def evaluation_windows(experience: Experience):
 
 
 def evaluate_model(
-    model: GestureModel, stats: PoseStats, experience: Experience, speaker_row: int
+    model: GestureModel,
+    stats: PoseStats,
+    experience: Experience,
+    speaker_row: int,
+    generator=None,
 ) -> dict[str, float]:
     """PCK, L1, FID, W1 speed/acceleration of the model's poses for ``speaker_row``.
 
@@ -26,7 +30,7 @@ def evaluate_model(
     from personalize import metrics
 
     windows = evaluation_windows(experience)
-    pred = generate_for_windows(model, stats, windows, speaker_row)
+    pred = generate_for_windows(model, stats, windows, speaker_row, generator)
     return metrics.evaluate_poses(pred, windows.poses, stats=stats)
 
 

@@ -26,9 +26,13 @@ def generate_windows(
     audio: np.ndarray,
     speaker_row: int,
     text: np.ndarray | None = None,
+    generator: torch.nn.Module | None = None,
 ) -> np.ndarray:
-    """z-normalized poses ``(N, 64, 96)`` for ``(N, 427, 64)`` aligned audio windows."""
-    gen = model.generator
+    """z-normalized poses ``(N, 64, 96)`` for ``(N, 427, 64)`` aligned audio windows.
+
+    ``generator`` replaces ``model.generator`` (e.g. seen through a speaker's adapter).
+    """
+    gen = generator if generator is not None else model.generator
     device = model.device
     outs = []
     for i in range(0, len(audio), CHUNK_BATCH):
@@ -40,10 +44,15 @@ def generate_windows(
 
 
 def generate_for_windows(
-    model: GestureModel, stats: PoseStats, windows: Windows, speaker_row: int
+    model: GestureModel,
+    stats: PoseStats,
+    windows: Windows,
+    speaker_row: int,
+    generator: torch.nn.Module | None = None,
 ) -> np.ndarray:
     """Neck-relative poses ``(N, 64, 52, 2)`` generated for a batch of windows."""
-    return stats.decode(generate_windows(model, windows.audio, speaker_row, windows.text))
+    z = generate_windows(model, windows.audio, speaker_row, windows.text, generator)
+    return stats.decode(z)
 
 
 def generate_sequence(
@@ -52,6 +61,7 @@ def generate_sequence(
     features: np.ndarray,
     speaker_row: int,
     text: np.ndarray | None = None,
+    generator: torch.nn.Module | None = None,
 ) -> np.ndarray:
     """Poses for audio features of any length.
 
@@ -84,7 +94,7 @@ def generate_sequence(
         pad = max(0, starts[-1] + WINDOW - len(text))
         text = np.concatenate([text, np.repeat(text[-1:], pad, axis=0)]) if pad else text
         text_w = np.stack([text[s : s + WINDOW] for s in starts])
-    z = generate_windows(model, audio, speaker_row, text_w)
+    z = generate_windows(model, audio, speaker_row, text_w, generator)
     total = starts[-1] + WINDOW
     acc = np.zeros((total, z.shape[-1]), np.float64)
     weight = np.zeros((total, 1), np.float64)

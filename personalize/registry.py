@@ -50,6 +50,8 @@ class SpeakerRecord(BaseModel):
     memory_kind: str = "nothing"
     """What is kept of this speaker's data: ``nothing``, ``inputs`` or ``real data``."""
     memory_bytes: int = 0
+    adapter_bytes: int = 0
+    """Size of the speaker's private adapter (0 when the speaker lives in shared weights)."""
     data_source: str = ""
     license: str = ""
     """Free-text license / consent note for the speaker's data."""

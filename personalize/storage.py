@@ -18,6 +18,7 @@ import hashlib
 import json
 import os
 import tempfile
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -52,6 +53,8 @@ class VersionRecord(BaseModel):
     """Blob holding the pose statistics."""
     memory: dict[str, str] = Field(default_factory=dict)
     """Speaker name → blob holding what is kept of that speaker."""
+    adapters: dict[str, str] = Field(default_factory=dict)
+    """Speaker name → blob holding the speaker's private adapter."""
     registry: Registry
 
 
@@ -176,21 +179,43 @@ def write_manifest(root: Path, manifest: Manifest) -> None:
     atomic_write(Path(root) / MANIFEST, data)
 
 
+_held = threading.local()
+
+
 @contextmanager
 def agent_lock(root: Path, timeout: float = 600.0) -> Iterator[None]:
     """Hold the agent's lock file; a second process waits up to ``timeout`` seconds.
+
+    The lock is re-entrant within one thread: code that already holds it (e.g. the CLI around
+    ``Agent.load`` + ``learn_speaker``) can call methods that take it again (``Agent._commit``).
 
     Raises:
         AgentStorageError: if the lock cannot be taken in time.
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(str(root / LOCK), timeout=timeout)
-    try:
-        with lock:
+    key = str((root / LOCK).resolve())
+    if not hasattr(_held, "depth"):
+        _held.depth = {}
+    depth: dict[str, int] = _held.depth  # lock file → nesting level, in this thread
+    if depth.get(key):
+        depth[key] += 1
+        try:
             yield
+        finally:
+            depth[key] -= 1
+        return
+    lock = FileLock(key, timeout=timeout)
+    try:
+        lock.acquire()
     except Timeout:
         raise AgentStorageError(
             f"agent {str(root)!r} is locked by another process (waited {timeout:.0f} s); "
             "try again when it has finished"
         ) from None
+    depth[key] = 1
+    try:
+        yield
+    finally:
+        depth.pop(key, None)
+        lock.release()

@@ -10,20 +10,25 @@ templates::
         ├── batch = batch_fn(loop)                 # strategies decide what a batch holds
         ├── with probability d_prob: d_step(batch)
         │   ├── before_d_step
+        │   ├── noise = plugin.transform_noise(draw_noise())   # e.g. MineGAN's miner
         │   ├── L_D = L1(D(real), 1) + L1(D(fake), 0) + CE(P(real), speaker)
+        │   │        (adversarial="wgan-gp": D(fake) − D(real) + λ_GP GP instead of the L1s)
         │   └── after_d_step
         ├── else: g_step(batch)
         │   ├── before_g_step
-        │   ├── L_G = L_rec + w_adv L_adv + w_mix L_mix + w_id L_id + Σ plugin.g_losses
+        │   ├── noise = plugin.transform_noise(draw_noise())
+        │   ├── L_G = w_rec L_rec + w_adv L_adv + w_mix L_mix + w_id L_id + Σ plugin.g_losses
         │   └── after_g_step
         └── after_iteration
     after_training
 
 Losses follow the published code: L_rec is an L1 on z-normalized poses; the adversarial loss is
 an L1 between the velocity discriminator's scores and 0/1 targets, its weight ramped up over the
-first part of training; gradients are clipped to norm 1. Under ``torchrun`` the generator and
-the critics are wrapped in DistributedDataParallel; every rank draws the same global batch and
-trains on its share, so results match one process with the same global batch.
+first part of training; gradients are clipped to norm 1. ``LoopConfig.adversarial="wgan-gp"``
+switches the adversarial pair to WGAN-GP (Gulrajani et al. 2017), which MineGAN uses. Under
+``torchrun`` the generator and the critics are wrapped in DistributedDataParallel; every rank
+draws the same global batch and trains on its share, so results match one process with the same
+global batch.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import torch
@@ -65,6 +71,27 @@ def adv_discriminator_loss(scores_real: torch.Tensor, scores_fake: torch.Tensor)
     return 0.5 * ((scores_real - 1).abs().mean() + scores_fake.abs().mean())
 
 
+def wgan_generator_loss(scores_fake: torch.Tensor) -> torch.Tensor:
+    """WGAN L_adv for G: −E[D(fake)] (D's scores averaged over windows and positions)."""
+    return -scores_fake.mean()
+
+
+def wgan_critic_loss(scores_real: torch.Tensor, scores_fake: torch.Tensor) -> torch.Tensor:
+    """WGAN critic loss: E[D(fake)] − E[D(real)] (without the gradient penalty)."""
+    return scores_fake.mean() - scores_real.mean()
+
+
+def gradient_penalty(scores: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+    """WGAN-GP penalty E[(‖∇_x D(x)‖₂ − 1)²] at interpolated windows ``inputs``.
+
+    Args:
+        scores: ``(B, S)`` D's scores of ``inputs``; a window's critic value is their mean.
+        inputs: ``(B, T, D)`` interpolates of real and generated poses, with ``requires_grad``.
+    """
+    (grads,) = torch.autograd.grad(scores.mean(dim=1).sum(), inputs, create_graph=True)
+    return ((grads.flatten(1).norm(dim=1) - 1) ** 2).mean()
+
+
 def mix_loss(mode_logits: torch.Tensor, modes: torch.Tensor) -> torch.Tensor:
     """L_mix: cross-entropy of the cluster classifier against k-means mode labels."""
     return F.cross_entropy(mode_logits, modes)
@@ -94,6 +121,13 @@ class LoopConfig(BaseModel):
     adv_weight: float = 1.0
     adv_ramp: float = 0.3
     """Fraction of the iterations over which the adversarial weight ramps from 0 to full."""
+    adversarial: Literal["l1", "wgan-gp"] = "l1"
+    """Adversarial loss pair: ``l1`` (the published code: L1 of D's scores to 0/1 targets) or
+    ``wgan-gp`` (Wasserstein critic with gradient penalty, as MineGAN)."""
+    gp_weight: float = 10.0
+    """λ_GP of the gradient penalty (``adversarial="wgan-gp"`` only)."""
+    rec_weight: float = 1.0
+    """Weight of L_rec in L_G (0 drops the paired reconstruction term, as MineGAN)."""
     mix_weight: float = 1.0
     id_weight: float = 0.1
     noise_std: float = 1.0
@@ -128,6 +162,14 @@ class LoopPlugin:
     ) -> dict[str, torch.Tensor]:
         """Extra generator loss terms, added to L_G with weight 1 (already weighted)."""
         return {}
+
+    def transform_noise(self, loop: GanLoop, noise: torch.Tensor) -> torch.Tensor:
+        """Map the drawn ``(B, noise_dim)`` training noise before G sees it (D and G steps).
+
+        Plugins are applied in order; the default is the identity. Gradients flow through the
+        returned tensor in G steps, so a plugin may train a network here (MineGAN's miner).
+        """
+        return noise
 
 
 HOOKS = (
@@ -193,6 +235,8 @@ class GanLoop:
         train_critics: whether D and the style encoder are trained in D steps.
         plugins: loop plugins, called in order.
         dist: the distributed context (default: one process).
+        generator: the module that generates (default ``model.generator``); e.g. the shared
+            generator seen through a speaker's adapter.
     """
 
     def __init__(
@@ -205,6 +249,7 @@ class GanLoop:
         train_critics: bool = True,
         plugins: Sequence[LoopPlugin] = (),
         dist: Distributed | None = None,
+        generator: nn.Module | None = None,
     ):
         self.model = model
         self.config = config
@@ -212,7 +257,7 @@ class GanLoop:
         self.plugins = list(plugins)
         self.dist = dist or Distributed()
         self.device = model.device
-        self.generator = model.generator
+        self.generator = generator if generator is not None else model.generator
         self.critics = _Critics(model.discriminator, model.style_encoder)
         params = (
             list(trainable) if trainable is not None else self.generator.trainable_parameters()
@@ -258,13 +303,19 @@ class GanLoop:
         return self.config.adv_weight * min(1.0, (self.iteration + 1) / ramp)
 
     def draw_noise(self, n: int) -> torch.Tensor | None:
-        """Per-window training noise for ``n`` rows (seeded, identical on every rank)."""
+        """Per-window training noise for ``n`` rows (seeded, identical on every rank).
+
+        Every plugin's :meth:`LoopPlugin.transform_noise` is applied, in order.
+        """
         dim = self.generator.config.noise_dim
         if not dim or self.config.noise_std <= 0:
             return None
-        return (torch.randn(n, dim, generator=self.sampler) * self.config.noise_std).to(
+        noise = (torch.randn(n, dim, generator=self.sampler) * self.config.noise_std).to(
             self.device
         )
+        for plugin in self.plugins:
+            noise = plugin.transform_noise(self, noise)
+        return noise
 
     def generate(
         self, batch: Batch, noise: torch.Tensor | None, module: nn.Module | None = None
@@ -307,15 +358,27 @@ class GanLoop:
         with torch.no_grad():
             fake = self.generate(real_batch, real_noise).poses
         n = len(real_batch)
-        scores, style_logits = self.c_module(
-            torch.cat([real_batch.target, fake]), real_batch.target
-        )
-        loss_d = adv_discriminator_loss(scores[:n], scores[n:])
+        logs: dict[str, float] = {}
+        if self.config.adversarial == "wgan-gp":
+            # One critic pass over real, fake and their interpolates (one DDP forward).
+            eps = torch.rand(n, 1, 1, generator=self.sampler).to(fake.device)
+            mixed = (eps * real_batch.target + (1 - eps) * fake).requires_grad_(True)
+            scores, style_logits = self.c_module(
+                torch.cat([real_batch.target, fake, mixed]), real_batch.target
+            )
+            gp = gradient_penalty(scores[2 * n :], mixed)
+            loss_d = wgan_critic_loss(scores[:n], scores[n : 2 * n]) + self.config.gp_weight * gp
+            logs["gp"] = float(gp.detach())
+        else:
+            scores, style_logits = self.c_module(
+                torch.cat([real_batch.target, fake]), real_batch.target
+            )
+            loss_d = adv_discriminator_loss(scores[:n], scores[n:])
         loss_p = id_loss(style_logits, real_batch.speaker)
         (loss_d + loss_p).backward()
         self._clip_and_step(list(self.critics.parameters()), self.d_opt)
         self._call("after_d_step")
-        return {"d": float(loss_d.detach()), "style_encoder": float(loss_p.detach())}
+        return {"d": float(loss_d.detach()), "style_encoder": float(loss_p.detach()), **logs}
 
     def g_step(self, batch: Batch) -> dict[str, float]:
         """Train the generator on every row: L_rec, L_adv on real rows, L_mix, L_id, plugins."""
@@ -342,12 +405,17 @@ class GanLoop:
     def generator_terms(self, batch: Batch, out: GeneratorOutput) -> dict[str, torch.Tensor]:
         """The standard generator terms (SPEC 3): L_rec, L_adv, L_mix, λ_id L_id."""
         terms: dict[str, torch.Tensor] = {}
-        if batch.target is not None:
-            terms["rec"] = rec_loss(out.poses, batch.target)
+        if batch.target is not None and self.config.rec_weight > 0:
+            terms["rec"] = self.config.rec_weight * rec_loss(out.poses, batch.target)
         real = batch.real
         if bool(real.any()) and self.config.adv_weight > 0:
             scores = self.model.discriminator(out.poses[real])
-            terms["adv"] = self.adv_weight * adv_generator_loss(scores)
+            adv = (
+                wgan_generator_loss(scores)
+                if self.config.adversarial == "wgan-gp"
+                else adv_generator_loss(scores)
+            )
+            terms["adv"] = self.adv_weight * adv
         if batch.modes is not None and self.config.mix_weight > 0:
             terms["mix"] = self.config.mix_weight * mix_loss(out.mode_logits, batch.modes)
         if self.config.id_weight > 0:

@@ -7,7 +7,7 @@
 # Built-in strategies register themselves on import.
 from strategies import finetune  # noqa: E402, F401, I001
 from strategies import joint, mergan_jtr, mergan_ra, minegan, replay  # noqa: E402, F401, I001
-from strategies import cdiffgan, diffgan  # noqa: E402, F401, I001
+from strategies import adapter, cdiffgan, diffgan  # noqa: E402, F401, I001
 from strategies.base import (
     LearningContext,
     SpeakerMemory,

@@ -122,6 +122,8 @@ class StrategyOutcome:
     history: list[dict[str, float]] = field(default_factory=list)
     memory: dict[str, SpeakerMemory] = field(default_factory=dict)
     """The memory the agent should keep afterwards for every speaker (replaces the old)."""
+    adapter: torch.nn.Module | None = None
+    """A private per-speaker adapter (``adapter`` strategy) instead of changed shared weights."""
 
 
 class Strategy:
@@ -132,6 +134,9 @@ class Strategy:
     """What the strategy keeps of old speakers (SPEC 5 table)."""
     Config: ClassVar[type[StrategyConfig]] = StrategyConfig
     summary: ClassVar[str] = ""
+    trains_old_rows: ClassVar[bool] = False
+    """Whether the definition trains earlier speakers' style rows (replayed or aligned old
+    speaker ids); False promises that their rows stay bit-identical."""
 
     def __init__(self, config: StrategyConfig | None = None, **settings):
         if config is not None and settings:
@@ -154,6 +159,7 @@ class Strategy:
         trainable: list[torch.nn.Parameter] | None = None,
         plugins: list[LoopPlugin] = (),
         train_critics: bool = True,
+        generator: torch.nn.Module | None = None,
         **loop_overrides,
     ) -> GanLoop:
         """Run the shared GAN loop on ``ctx.model`` with this strategy's settings."""
@@ -170,6 +176,7 @@ class Strategy:
             trainable=trainable,
             train_critics=train_critics,
             plugins=list(plugins),
+            generator=generator,
         )
         try:
             loop.train(progress=ctx.progress)

@@ -1,0 +1,112 @@
+"""Strategy benchmarks: the quality-vs-iterations curve of cdiffgan, and every strategy's cost.
+
+    python bench/bench_strategies.py curve      # cdiffgan held-out PCK/FID at checkpoints up to
+                                                # the published 4000-iteration schedule
+    python bench/bench_strategies.py cost       # time and memory per speaker of every strategy
+
+Both use the default synthetic corpus (seed 0), the default cpu source model (cached by
+bench/common.py) and 2-minute experiences, on the CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import default_source  # noqa: E402
+
+from personalize import synthetic  # noqa: E402
+from personalize.evaluation import evaluate_model  # noqa: E402
+from personalize.training import LoopPlugin  # noqa: E402
+
+
+class Checkpoints(LoopPlugin):
+    """Scores the model being trained on held-out data at given iterations (eval mode)."""
+
+    def __init__(self, at, test, stats, row):
+        self.at, self.test, self.stats, self.row = set(at), test, stats, row
+        self.points: list[dict] = []
+        self.start = time.perf_counter()
+
+    def after_iteration(self, loop) -> None:
+        n = loop.iteration + 1
+        if n not in self.at:
+            return
+        paused = time.perf_counter()
+        loop.model.eval()
+        with torch.no_grad():
+            scores = evaluate_model(loop.model, self.stats, self.test, self.row)
+        loop.model.train()
+        self.points.append({"iterations": n, "seconds": paused - self.start, **scores})
+        print(json.dumps(self.points[-1]), flush=True)
+        self.start += time.perf_counter() - paused  # do not count evaluation time
+
+
+def curve(args) -> None:
+    import strategies.base as base
+
+    agent = default_source()
+    corpus = synthetic.make_corpus(seed=0)
+    target = corpus.targets[args.target]
+    exp = target.train.subset(minutes=2, seed=0)
+    at = [int(x) for x in args.at.split(",")]
+    plugin_box = {}
+    original = base.Strategy.run_loop
+
+    def run_loop(self, ctx, batch_fn, *, plugins=(), **kw):
+        plugin = Checkpoints(at, target.test, ctx.stats, ctx.row)
+        plugin_box["p"] = plugin
+        return original(self, ctx, batch_fn, plugins=[*plugins, plugin], **kw)
+
+    base.Strategy.run_loop = run_loop
+    source_scores = agent.evaluate(target.test, speaker=agent.speakers[0].name)
+    print(json.dumps({"source_model": source_scores}))
+    agent.learn_speaker(target.name, exp, strategy=args.strategy, iterations=max(at), holdout=0)
+    print(json.dumps({"strategy": args.strategy, "target": target.name,
+                      "curve": plugin_box["p"].points}))  # fmt: skip
+
+
+def cost(args) -> None:
+    import strategies
+
+    source = default_source()
+    corpus = synthetic.make_corpus(seed=0)
+    names = args.strategies.split(",") if args.strategies else sorted(strategies.available())
+    for name in names:
+        agent = copy.deepcopy(source)
+        rows = []
+        for target in corpus.targets[:2]:
+            exp = target.train.subset(minutes=2, seed=0)
+            report = agent.learn_speaker(target.name, exp, strategy=name, holdout=0)
+            record = agent.registry.get(target.name)
+            rows.append({"speaker": target.name, "seconds": round(report.seconds, 1),
+                         "iterations": report.iterations, "memory_kind": record.memory_kind,
+                         "memory_bytes_speaker": record.memory_bytes,
+                         "memory_bytes_total": report.memory_bytes})  # fmt: skip
+        print(json.dumps({"strategy": name, "steps": rows}), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="what", required=True)
+    c = sub.add_parser("curve")
+    c.add_argument("--strategy", default="cdiffgan")
+    c.add_argument("--target", type=int, default=0)
+    c.add_argument("--at", default="50,100,200,300,400,600,800,1000,1500,2000,3000,4000")
+    k = sub.add_parser("cost")
+    k.add_argument("--strategies", default="")
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    {"curve": curve, "cost": cost}[args.what](args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,189 @@
+"""Per-speaker low-rank adapters on a frozen shared generator (the ``adapter`` strategy).
+
+A :class:`SpeakerAdapter` holds, for one speaker, LoRA-style low-rank deltas
+ΔW = (α / r) · B A on the weights of chosen blocks (by default every decoder block, the output
+layer and the cluster classifier), plus the speaker's own style row. Generation applies them
+with :func:`torch.func.functional_call`, so the shared weights are never written: speakers
+learned this way cannot forget each other, by construction.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.func import functional_call
+
+from personalize.errors import ConfigError
+
+DEFAULT_BLOCKS = ("decoder.0", "decoder.1", "decoder.2", "decoder.3", "output", "cluster")
+
+_SHARED_EXCLUDE = ("style.", "latent.")
+"""Per-speaker tables: not part of the shared base (they grow with every speaker)."""
+
+
+def base_fingerprint(generator: nn.Module) -> str:
+    """sha256 over the shared generator weights (style and latent tables excluded).
+
+    Two agents can exchange adapter packs only when their fingerprints agree.
+    """
+    digest = hashlib.sha256()
+    for name, tensor in sorted(generator.state_dict().items()):
+        if name.startswith(_SHARED_EXCLUDE):
+            continue
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def adapted_weights(generator: nn.Module, blocks: Sequence[str]) -> list[str]:
+    """Names of the conv/linear weights inside ``blocks`` that receive a low-rank delta."""
+    names = []
+    for block in blocks:
+        module = generator.block(block)
+        prefix = block + "."
+        for sub, child in module.named_modules():
+            if isinstance(child, (nn.Conv1d, nn.Linear)):
+                names.append(prefix + (sub + "." if sub else "") + "weight")
+    if not names:
+        raise ConfigError(f"blocks {list(blocks)} hold no conv or linear weight to adapt")
+    return names
+
+
+class SpeakerAdapter(nn.Module):
+    """One speaker's low-rank deltas and style row.
+
+    Args:
+        generator: the shared generator the adapter belongs to (for shapes only).
+        row: the speaker's style-table row.
+        rank: r, the rank of every delta.
+        blocks: generator blocks whose weights get deltas.
+        alpha: scale of the deltas (ΔW = α / r · B A).
+        seed: seeds the random initialization of the down-projections.
+    """
+
+    def __init__(
+        self,
+        generator: nn.Module,
+        row: int,
+        rank: int = 4,
+        blocks: Sequence[str] = DEFAULT_BLOCKS,
+        alpha: float = 1.0,
+        seed: int = 0,
+    ):
+        super().__init__()
+        if rank < 1:
+            raise ConfigError(f"adapter rank must be >= 1, got {rank}")
+        self.row = int(row)
+        self.rank = int(rank)
+        self.alpha = float(alpha)
+        self.blocks = list(blocks)
+        params = dict(generator.named_parameters())
+        self.targets = adapted_weights(generator, blocks)
+        self.down = nn.ParameterDict()
+        self.up = nn.ParameterDict()
+        # Seeded by the config, not the row, so a speaker learned alone or after others (in
+        # parallel or in sequence) starts from the same adapter.
+        gen = torch.Generator().manual_seed(int(seed))
+        for name in self.targets:
+            weight = params[name]
+            fan_in = weight[0].numel()
+            key = name.replace(".", "__")
+            # LoRA initialization: A small random, B zero, so the adapter starts as identity.
+            a = torch.randn(rank, fan_in, generator=gen) / fan_in**0.5
+            self.down[key] = nn.Parameter(a.to(weight.device, weight.dtype))
+            self.up[key] = nn.Parameter(weight.new_zeros(weight.shape[0], rank))
+        style = params["style.weight"][self.row].detach().clone()
+        self.style = nn.Parameter(style)
+
+    def delta(self, name: str, shape: torch.Size) -> torch.Tensor:
+        """ΔW of one adapted weight, reshaped to the weight's shape."""
+        key = name.replace(".", "__")
+        return (self.alpha / self.rank) * (self.up[key] @ self.down[key]).view(shape)
+
+    def merged(self, generator: nn.Module) -> dict[str, torch.Tensor]:
+        """Replacement tensors for :func:`functional_call`: W + ΔW and the style row."""
+        params = dict(generator.named_parameters())
+        out = {name: params[name] + self.delta(name, params[name].shape) for name in self.targets}
+        table = params["style.weight"].detach()
+        onehot = torch.zeros(table.shape[0], 1, device=table.device, dtype=table.dtype)
+        onehot[self.row] = 1.0
+        out["style.weight"] = table * (1 - onehot) + onehot * self.style[None, :]
+        return out
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the adapter's tensors."""
+        return int(sum(p.numel() * p.element_size() for p in self.parameters()))
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        """The adapter as named tensors (for safetensors)."""
+        out = {f"down.{k}": v.detach().cpu().contiguous() for k, v in self.down.items()}
+        out.update({f"up.{k}": v.detach().cpu().contiguous() for k, v in self.up.items()})
+        out["style"] = self.style.detach().cpu().contiguous()
+        return out
+
+    @classmethod
+    def from_tensors(
+        cls,
+        generator: nn.Module,
+        row: int,
+        tensors: dict[str, torch.Tensor],
+        rank: int,
+        blocks: Sequence[str],
+        alpha: float,
+    ) -> SpeakerAdapter:
+        """Rebuild an adapter saved with :meth:`tensors`, checking every shape."""
+        adapter = cls(generator, row, rank, blocks, alpha)
+        expected = adapter.tensors()
+        missing = sorted(set(expected) - set(tensors))
+        extra = sorted(set(tensors) - set(expected))
+        wrong = [k for k in expected if k in tensors and tensors[k].shape != expected[k].shape]
+        if missing or extra or wrong:
+            raise ConfigError(
+                f"adapter tensors do not fit the model: missing {missing[:3]}, unexpected "
+                f"{extra[:3]}, wrong shape {wrong[:3]}"
+            )
+        device = next(generator.parameters()).device
+        with torch.no_grad():
+            for k, v in tensors.items():
+                kind, _, key = k.partition(".")
+                target = adapter.style if kind == "style" else getattr(adapter, kind)[key]
+                target.copy_(v.to(device))
+        return adapter
+
+    def blended(self, other: SpeakerAdapter, weight: float, row: int) -> SpeakerAdapter:
+        """The exact interpolation (1 − w)·self + w·other, as a rank-2r adapter at ``row``."""
+        if self.targets != other.targets or self.alpha != other.alpha:
+            raise ConfigError("only adapters of the same blocks and alpha can be blended")
+        if self.rank != other.rank:
+            raise ConfigError("only adapters of the same rank can be blended")
+        mix = SpeakerAdapter.__new__(SpeakerAdapter)
+        nn.Module.__init__(mix)
+        mix.row, mix.rank, mix.alpha = row, 2 * self.rank, self.alpha
+        mix.blocks, mix.targets = list(self.blocks), list(self.targets)
+        mix.down, mix.up = nn.ParameterDict(), nn.ParameterDict()
+        # (α/2r)·[2(1-w)B₁, 2wB₂]·[A₁; A₂] = (1-w)·(α/r)B₁A₁ + w·(α/r)B₂A₂
+        for key in self.down:
+            mix.down[key] = nn.Parameter(torch.cat([self.down[key], other.down[key]]).detach())
+            mix.up[key] = nn.Parameter(
+                torch.cat([2 * (1 - weight) * self.up[key], 2 * weight * other.up[key]], 1)
+                .detach()
+            )
+        mix.style = nn.Parameter(((1 - weight) * self.style + weight * other.style).detach())
+        return mix
+
+
+class AdaptedGenerator(nn.Module):
+    """The shared generator seen through one speaker's adapter (same call signature)."""
+
+    def __init__(self, generator: nn.Module, adapter: SpeakerAdapter):
+        super().__init__()
+        self.base = generator
+        self.adapter = adapter
+        self.config = generator.config
+
+    def forward(self, *args, **kwargs):
+        return functional_call(self.base, self.adapter.merged(self.base), args, kwargs)

@@ -1,0 +1,171 @@
+"""Learning many adapter speakers in parallel, on one machine or across a torchrun job.
+
+Adapters are independent: each speaker is learned from the same frozen base, so N speakers are
+N independent jobs that each write a speaker pack; the packs are then merged into the agent
+under its lock, all or nothing (:meth:`Agent.import_speakers`).
+
+One machine, K worker processes::
+
+    personalize add-speakers AGENT_DIR --data DIR --workers 4
+
+Several machines (or ranks), one speaker group per rank, packs written to a shared folder and
+merged by rank 0 once every rank is done::
+
+    torchrun --nnodes 2 --nproc_per_node 8 -m personalize.packs AGENT_DIR --data DIR \\
+        --packs SHARED/packs --merge
+
+(Ranks only synchronize at the end through a ``torch.distributed`` barrier; gloo suffices.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from personalize.errors import DataError
+
+
+@dataclass(frozen=True)
+class PackJob:
+    """One speaker to learn into a pack."""
+
+    agent_dir: str
+    data_dir: str
+    speaker: str
+    pack: str
+    minutes: float | None = None
+    license: str = ""
+    settings: tuple[tuple[str, Any], ...] = ()
+    threads: int = 1
+
+
+def learn_pack(job: PackJob) -> str:
+    """Learn one speaker with ``adapter`` from the agent's base and write its pack."""
+    import torch
+
+    from personalize.agent import Agent
+    from personalize.data.speaker_dir import load_speaker
+
+    torch.set_num_threads(job.threads)
+    agent = Agent.load(job.agent_dir, device="cpu")
+    agent.path = None  # learn in memory: the agent directory is only changed by the merge
+    experience = load_speaker(job.data_dir, job.speaker, "train")
+    if job.minutes:
+        experience = experience.subset(minutes=job.minutes, seed=dict(job.settings).get("seed", 0))
+    agent.learn_speaker(
+        job.speaker, experience, strategy="adapter", license=job.license, **dict(job.settings)
+    )
+    agent.export_speaker(job.speaker, job.pack)
+    return job.pack
+
+
+def plan_jobs(
+    agent_dir: str | Path,
+    data_dir: str | Path,
+    packs_dir: str | Path,
+    speakers: Sequence[str] | None = None,
+    *,
+    minutes: float | None = None,
+    license: str = "",
+    workers: int = 1,
+    **settings,
+) -> list[PackJob]:
+    """One job per speaker folder of ``data_dir`` (or the named ``speakers``), sorted by name."""
+    from personalize.data.speaker_dir import list_speakers
+
+    names = sorted(speakers) if speakers else sorted(list_speakers(data_dir))
+    if not names:
+        raise DataError(f"no speaker folders in {str(data_dir)!r}")
+    threads = max(1, (os.cpu_count() or 1) // max(1, workers))
+    packs_dir = Path(packs_dir)
+    packs_dir.mkdir(parents=True, exist_ok=True)
+    return [
+        PackJob(str(agent_dir), str(data_dir), name, str(packs_dir / f"{name}.safetensors"),
+                minutes, license, tuple(sorted(settings.items())), threads)
+        for name in names
+    ]  # fmt: skip
+
+
+def learn_packs(jobs: Sequence[PackJob], workers: int = 1) -> list[str]:
+    """Run ``jobs`` with ``workers`` processes (1: in this process); returns the pack paths."""
+    if workers <= 1:
+        return [learn_pack(job) for job in jobs]
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        return list(pool.map(learn_pack, jobs))
+
+
+def add_speakers(
+    agent_dir: str | Path,
+    data_dir: str | Path,
+    *,
+    workers: int = 1,
+    packs_dir: str | Path | None = None,
+    speakers: Sequence[str] | None = None,
+    **settings,
+):
+    """Learn every speaker of ``data_dir`` as an adapter (in parallel) and merge them.
+
+    Returns:
+        The new registry records, in name order.
+    """
+    import tempfile
+
+    from personalize.agent import Agent
+    from personalize.storage import agent_lock
+
+    with tempfile.TemporaryDirectory(prefix="packs-") as tmp:
+        jobs = plan_jobs(agent_dir, data_dir, packs_dir or tmp, speakers, workers=workers,
+                         **settings)  # fmt: skip
+        packs = learn_packs(jobs, workers)
+        with agent_lock(Path(agent_dir)):
+            agent = Agent.load(agent_dir)
+            return agent.import_speakers(packs)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``torchrun … -m personalize.packs``: each rank learns its share of the speakers."""
+    import torch.distributed as dist
+
+    parser = argparse.ArgumentParser(description="Learn adapter speaker packs, one group a rank.")
+    parser.add_argument("agent_dir")
+    parser.add_argument("--data", required=True)
+    parser.add_argument("--packs", required=True, help="shared folder for the packs")
+    parser.add_argument("--iterations", type=int, default=None)
+    parser.add_argument("--minutes", type=float, default=None)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--merge", action="store_true", help="rank 0 merges the packs at the end")
+    args = parser.parse_args(argv)
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo")
+    settings = {"seed": args.seed}
+    if args.iterations is not None:
+        settings["iterations"] = args.iterations
+    jobs = plan_jobs(args.agent_dir, args.data, args.packs, minutes=args.minutes, **settings)
+    mine = jobs[rank::world]
+    for job in mine:
+        learn_pack(job)
+        print(f"rank {rank}: wrote {job.pack}", flush=True)
+    if world > 1:
+        dist.barrier()
+    if args.merge and rank == 0:
+        from personalize.agent import Agent
+        from personalize.storage import agent_lock
+
+        with agent_lock(Path(args.agent_dir)):
+            records = Agent.load(args.agent_dir).import_speakers([j.pack for j in jobs])
+        print(f"merged {len(records)} speakers: {', '.join(r.name for r in records)}")
+    if world > 1:
+        dist.destroy_process_group()
+
+
+if __name__ == "__main__":
+    main()

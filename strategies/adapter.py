@@ -1,0 +1,75 @@
+"""``adapter`` — a private low-rank adapter per speaker on a frozen shared generator.
+
+The speaker is always known at generation time (``generate(audio, speaker=...)``), so a speaker
+need not live inside shared weights at all. This strategy freezes the whole shared generator and
+gives the new speaker LoRA-style deltas ΔW = (α/r)·B A on the decoder blocks, the output layer
+and the cluster classifier (``blocks``, ``rank``), plus its own style row. The agent applies the
+requested speaker's adapter when it generates. Nothing shared changes, so earlier speakers are
+bit-for-bit unaffected (zero forgetting by construction), and no old data is kept.
+
+Training uses the DiffGAN output-domain-shift losses of SPEC 5 (L_shift = L_adv + L_rec, plus
+L_mix and L_id). Departures: L_diff (the grounding-shift term) is not used — it needs the
+adapted blocks' activations outside the functional call that applies the adapter; and the
+discriminator and style encoder are trained on a private copy that is thrown away afterwards,
+so learning a speaker changes nothing of the agent but its registry and the new adapter (which
+also makes parallel learning of many speakers give exactly the sequential result).
+"""
+
+from __future__ import annotations
+
+import copy
+
+from pydantic import Field
+
+from personalize.model.adapters import DEFAULT_BLOCKS, AdaptedGenerator, SpeakerAdapter
+from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from strategies.registry import register
+
+
+class AdapterConfig(StrategyConfig):
+    """Settings of ``adapter`` (defaults chosen by bench/bench_adapter.py)."""
+
+    rank: int = Field(4, ge=1)
+    """Rank r of every low-rank delta."""
+    blocks: list[str] = Field(default_factory=lambda: list(DEFAULT_BLOCKS))
+    """Generator blocks that get deltas."""
+    alpha: float = 1.0
+    """Scale of the deltas, ΔW = α / r · B A."""
+    iterations: int = 300
+    lr: float = 1e-3
+    """Adapters start at zero and are small: a larger step than full fine-tuning."""
+    id_weight: float = 1.0
+
+
+@register
+class Adapter(Strategy):
+    name = "adapter"
+    keeps = "nothing"
+    Config = AdapterConfig
+    summary = "Private low-rank adapter per speaker on a frozen shared generator: no forgetting."
+
+    def learn(self, ctx: LearningContext) -> StrategyOutcome:
+        base = ctx.model.generator
+        adapter = SpeakerAdapter(
+            base, ctx.row, self.config.rank, self.config.blocks, self.config.alpha,
+            seed=self.config.seed,
+        ).to(ctx.device)
+        critics = copy.deepcopy(
+            (ctx.model.discriminator.state_dict(), ctx.model.style_encoder.state_dict())
+        )
+        bank = ctx.new_bank()
+        try:
+            loop = self.run_loop(
+                ctx,
+                lambda loop: bank.sample(self.config.batch_size, loop.sampler),
+                trainable=list(adapter.parameters()),
+                generator=AdaptedGenerator(base, adapter),
+            )
+        finally:
+            ctx.model.discriminator.load_state_dict(critics[0])
+            ctx.model.style_encoder.load_state_dict(critics[1])
+        for p in adapter.parameters():
+            p.requires_grad_(False)
+        return StrategyOutcome(
+            self.config.iterations, loop.history, dict(ctx.memory), adapter=adapter.eval()
+        )
