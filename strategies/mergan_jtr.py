@@ -1,0 +1,110 @@
+"""``mergan-jtr`` — MeRGAN joint training with replay (SPEC 5).
+
+MeRGAN (Wu et al., NeurIPS 2018) keeps no data of earlier tasks: the frozen previous generator
+G_{j-1} replays them. For speaker j:
+
+- **pseudo pairs**: windows of the *new* speaker's inputs X (audio, and text when present) are
+  paired with random old speaker ids e (uniform over ``ctx.old_rows``, source speakers
+  included), and G_{j-1}(X, e) — the frozen previous generator, generating deterministically as
+  the SDK does (noise 0 plus the speaker's latent row) — gives their target poses;
+- **joint training**: each batch mixes the new speaker's real windows with pseudo pairs, and the
+  pseudo pairs are treated as real data by both D and G (``Batch.real`` is True for them, so
+  L_rec, L_adv, L_mix, L_id and the D/P steps cover them, with their old speaker ids). Mode
+  labels of pseudo poses are assigned with the same k-means centers as real poses.
+- **batch composition**: ``batch_size // j`` new-speaker rows with j = 1 + number of old
+  speakers, the rest pseudo pairs (C-DiffGAN's rule); ``new_fraction`` overrides the share.
+
+All generator parameters are trained (old speakers' style rows included). Nothing of old
+speakers is stored. Departure: the pseudo inputs are the new speaker's own audio, as the SPEC
+defines (MeRGAN samples fresh noise and class labels; here the condition is speech).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from personalize.batching import Batch, WindowBank, merge_batches
+from personalize.model import GestureModel
+from personalize.model.modes import assign_modes
+from personalize.training import GanLoop
+from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from strategies.registry import register
+
+
+class MerganJTRConfig(StrategyConfig):
+    """Settings of ``mergan-jtr``."""
+
+    new_fraction: float | None = Field(None, gt=0.0, le=1.0)
+    """Share of each batch from the new speaker's real data (None: 1/j)."""
+
+
+@torch.no_grad()
+def pseudo_batch(
+    previous: GestureModel, inputs: Batch, rows: torch.Tensor, centers: np.ndarray | None
+) -> Batch:
+    """Pseudo pairs: ``inputs``' audio/text with old speaker ``rows`` and G_{j-1}'s poses.
+
+    Args:
+        previous: the frozen previous model G_{j-1}.
+        inputs: windows whose inputs are replayed (their targets are ignored).
+        rows: ``(B,)`` old speakers' style rows.
+        centers: k-means mode centers for the mode labels (None: no labels).
+
+    Returns:
+        A batch marked real (D and G treat pseudo pairs as real data).
+    """
+    rows = rows.to(inputs.audio.device)
+    poses = previous.generator(inputs.audio, rows, inputs.text)[0]
+    modes = None
+    if centers is not None:
+        modes = torch.from_numpy(assign_modes(poses.cpu().numpy(), centers)).to(poses.device)
+    return Batch(
+        audio=inputs.audio,
+        target=poses,
+        speaker=rows,
+        modes=modes,
+        real=torch.ones(len(rows), dtype=torch.bool, device=poses.device),
+        text=inputs.text,
+    )
+
+
+def random_rows(old_rows: list[int], n: int, generator: torch.Generator) -> torch.Tensor:
+    """``n`` speaker rows drawn uniformly from ``old_rows`` (seeded)."""
+    table = torch.tensor(old_rows, dtype=torch.long)
+    return table[torch.randint(len(table), (n,), generator=generator)]
+
+
+@register
+class MerganJTR(Strategy):
+    name = "mergan-jtr"
+    keeps = "nothing"
+    Config = MerganJTRConfig
+    summary = "MeRGAN joint training with replay: G_{j-1}'s pseudo pairs for old ids as real."
+    trains_old_rows = True
+
+    def batches(self, ctx: LearningContext, bank: WindowBank) -> Callable[[GanLoop], Batch]:
+        """The batch function: new-speaker real rows, then pseudo pairs of old speakers."""
+        size = self.config.batch_size
+        share = self.config.new_fraction
+        if share is None:
+            share = 1 / (1 + len(ctx.old_rows))
+        n_new = size if not ctx.old_rows else min(size, max(1, int(size * share)))
+        centers = ctx.model.mode_centers.cpu().numpy()
+
+        def draw(loop: GanLoop) -> Batch:
+            real = bank.sample(n_new, loop.sampler)
+            if n_new == size:
+                return real
+            inputs = bank.sample(size - n_new, loop.sampler)
+            rows = random_rows(ctx.old_rows, size - n_new, loop.sampler)
+            return merge_batches([real, pseudo_batch(ctx.previous, inputs, rows, centers)])
+
+        return draw
+
+    def learn(self, ctx: LearningContext) -> StrategyOutcome:
+        loop = self.run_loop(ctx, self.batches(ctx, ctx.new_bank()))
+        return StrategyOutcome(self.config.iterations, loop.history, self.new_memory(ctx))
