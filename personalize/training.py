@@ -374,7 +374,11 @@ class GanLoop:
                 torch.cat([real_batch.target, fake]), real_batch.target
             )
             loss_d = adv_discriminator_loss(scores[:n], scores[n:])
-        loss_p = id_loss(style_logits, real_batch.speaker)
+        # P learns to tell speakers apart only from batches that hold several: trained on one
+        # speaker's windows alone it would collapse to always naming that speaker. (Weight 0
+        # rather than skipping, so every critic parameter stays in the graph under DDP.)
+        several = bool((real_batch.speaker != real_batch.speaker[0]).any())
+        loss_p = id_loss(style_logits, real_batch.speaker) * (1.0 if several else 0.0)
         (loss_d + loss_p).backward()
         self._clip_and_step(list(self.critics.parameters()), self.d_opt)
         self._call("after_d_step")

@@ -97,6 +97,7 @@ class Reminiscences:
 class CDiffGAN(DiffGAN):
     name = "cdiffgan"
     keeps = "inputs"
+    trains_old_rows = True  # remembered rows carry old speaker ids and the style table trains
     Config = CDiffGANConfig
     summary = "DiffGAN + reminiscences of old speakers' inputs + crossmodal alignment."
 
