@@ -63,7 +63,7 @@ def test_a_failed_pack_merges_nothing(tiny_agent_dir, data_dir, tmp_path):
     agent.learn_speaker("maher", load_speaker(data_dir, "maher", "train"), strategy="adapter",
                         **SETTINGS)  # fmt: skip
     before = Agent.load(path).version
-    with pytest.raises(ConfigError, match="nothing was imported"):
+    with pytest.raises(ConfigError, match="already exists"):
         add_speakers(path, data_dir, workers=1, **SETTINGS)  # maher exists already
     after = Agent.load(path, device="cpu")
     assert after.version == before and [s.name for s in after.speakers][-1] == "maher"
