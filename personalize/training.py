@@ -556,6 +556,7 @@ def pretrain(
     device: str | torch.device | None = None,
     progress: bool | str = False,
     dist: Distributed | None = None,
+    adv_weight: float = 1.0,
     **model_overrides,
 ) -> PretrainResult:
     """Pretrain a source model on one or more high-resource speakers.
@@ -572,6 +573,7 @@ def pretrain(
         seed: seeds initialization, sampling and noise: the same seed gives the same model.
         validation: held-out experiences (same speakers) scored at the end with PCK/L1.
         device: training device (default: CUDA when present, else CPU).
+        adv_weight: weight of the adversarial term (after its ramp).
         progress: show a rich progress bar (a string sets its label).
         dist: distributed context (default: read from the torchrun environment).
         **model_overrides: fields of :class:`ModelConfig` to override.
@@ -607,7 +609,9 @@ def pretrain(
         WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)
     ]
     iterations = iterations if iterations is not None else (3000 if preset == "cpu" else 4000)
-    loop_config = LoopConfig(iterations=iterations, batch_size=batch_size, lr=lr, seed=seed)
+    loop_config = LoopConfig(
+        iterations=iterations, batch_size=batch_size, lr=lr, seed=seed, adv_weight=adv_weight
+    )
     start = time.perf_counter()
     loop = GanLoop(model, loop_config, uniform_mix(banks, batch_size), dist=dist)
     loop.train(progress=progress)
