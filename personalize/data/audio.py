@@ -90,7 +90,7 @@ def audio_features(
 
     Raises:
         AudioError: unreadable file, missing or invalid sample rate, empty or too-short audio
-            (under one 25 ms analysis window), NaN/inf samples, or an all-silent clip.
+            (under one 32 ms, 512-sample STFT frame), NaN/inf samples, or an all-silent clip.
     """
     import librosa
 
@@ -110,18 +110,19 @@ def audio_features(
         raise AudioError(f"{source} is empty")
     if not np.all(np.isfinite(wave)):
         raise AudioError(f"{source} contains {int((~np.isfinite(wave)).sum())} NaN/inf samples")
-    min_samples = math.ceil(WIN_LENGTH * rate / SAMPLE_RATE)
+    # With center=False every frame spans n_fft samples (the 400-sample window sits inside it).
+    min_samples = math.ceil(N_FFT * rate / SAMPLE_RATE)
     if wave.size < min_samples:
         raise AudioError(
             f"{source} is too short: {wave.size / rate * 1000:.1f} ms, need at least "
-            f"{WIN_LENGTH / SAMPLE_RATE * 1000:.0f} ms"
+            f"{N_FFT / SAMPLE_RATE * 1000:.0f} ms"
         )
     if not allow_silent and float(np.max(np.abs(wave))) < SILENCE_PEAK:
         raise AudioError(f"{source} is silent (peak amplitude below {SILENCE_PEAK:g})")
     if rate != SAMPLE_RATE:
         wave = librosa.resample(wave, orig_sr=int(rate), target_sr=SAMPLE_RATE)
-    if wave.size < WIN_LENGTH:  # resampling can shave a sample off a borderline clip
-        wave = np.pad(wave, (0, WIN_LENGTH - wave.size))
+    if wave.size < N_FFT:  # resampling can shave a sample off a borderline clip
+        wave = np.pad(wave, (0, N_FFT - wave.size))
     mel = librosa.feature.melspectrogram(
         y=wave,
         sr=SAMPLE_RATE,

@@ -8,6 +8,7 @@ never overlap a training window in time.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -249,7 +250,8 @@ class Experience:
         """
         if minutes <= 0:
             raise DataError(f"minutes must be positive, got {minutes}")
-        wanted = max(1, round(minutes * 60 * FPS / length))
+        # Whole windows that fit in the duration (floor): 2 min → 28, 0.5 → 7, 10 → 140.
+        wanted = max(1, math.floor(minutes * 60 * FPS / length + 1e-6))
         chunks = self.chunks(length)
         if len(chunks) < wanted:
             raise DataError(

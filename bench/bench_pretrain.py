@@ -1,0 +1,113 @@
+"""Pretraining the default source model: wall time and held-out quality.
+
+Pretrains the ``cpu`` preset with the default schedule (3000 iterations, batch 32, lr 5e-4) on
+the default synthetic source speaker of ``synthetic.make_corpus(seed=0)`` (20 minutes), then
+scores it on the speaker's held-out test clips next to the constant mean-pose baseline (the
+source mean, which every model should beat on PCK and FID).
+
+    python bench/bench_pretrain.py                       # about 5 min on 2 idle cores
+    python bench/bench_pretrain.py --json out.json --out agents/source
+
+Every 250 iterations the loss means are printed, so a log shows the course of training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from personalize import Agent, synthetic
+from personalize import training as T
+
+
+class _Log(T.LoopPlugin):
+    """Prints the mean generator and discriminator losses every ``every`` iterations."""
+
+    def __init__(self, every: int):
+        self.every, self.start = every, time.perf_counter()
+
+    def after_iteration(self, loop: T.GanLoop) -> None:
+        if (loop.iteration + 1) % self.every:
+            return
+        recent = [h for h in loop.history if h["iteration"] > loop.iteration - self.every]
+        means = {
+            k: float(np.mean([h[k] for h in recent if k in h]))
+            for k in ("rec", "adv", "mix", "d")
+            if any(k in h for h in recent)
+        }
+        text = " ".join(f"{k} {v:.3f}" for k, v in means.items())
+        print(f"  it {loop.iteration + 1}: {text} ({time.perf_counter() - self.start:.0f} s)",
+              flush=True)  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--iterations", type=int, default=None, help="default: the preset's")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default=None, help="default: CUDA when present, else CPU")
+    parser.add_argument("--log-every", type=int, default=250)
+    parser.add_argument("--out", type=Path, help="save the pretrained agent here")
+    parser.add_argument("--json", type=Path, help="also write the results as JSON here")
+    args = parser.parse_args(argv)
+
+    start = time.perf_counter()
+    corpus = synthetic.make_corpus(seed=0)
+    corpus_seconds = time.perf_counter() - start
+    source = corpus.source
+    print(
+        f"# source {source.name}: {source.train.duration / 60:.1f} min train, "
+        f"{source.test.duration / 60:.1f} min test (corpus built in {corpus_seconds:.0f} s); "
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"{platform.processor() or platform.machine()}",
+        flush=True,
+    )
+    if args.log_every > 0:
+        original = T.GanLoop.__init__
+
+        def init(self, *a, **k):
+            original(self, *a, **k)
+            self.plugins.append(_Log(args.log_every))
+
+        T.GanLoop.__init__ = init
+    start = time.perf_counter()
+    agent = Agent.pretrain(
+        source.train, preset=args.preset, iterations=args.iterations, seed=args.seed,
+        validation=source.test, device=args.device,
+    )  # fmt: skip
+    wall = time.perf_counter() - start
+    result = agent.pretrain_result
+    summary = {
+        "preset": args.preset,
+        "iterations": result.iterations,
+        "train_minutes": source.train.duration / 60,
+        "pretrain_seconds": result.seconds,
+        "wall_seconds": wall,
+        "corpus_seconds": corpus_seconds,
+        "validation": result.validation,
+        "mean_pose_baseline": result.baseline,
+        "threads": torch.get_num_threads(),
+        "device": str(agent.model.device),
+    }
+    print(f"pretraining: {result.iterations} iterations in {result.seconds:.0f} s "
+          f"(wall {wall:.0f} s incl. statistics, k-means, evaluation)")  # fmt: skip
+    for key in ("pck", "l1", "fid", "w1_speed", "w1_accel"):
+        model, base = result.validation.get(key), result.baseline.get(key)
+        print(f"  held-out {key:>8}: model {model:9.3f}   mean pose {base:9.3f}")
+    if args.out:
+        agent.save(args.out)
+        print(f"saved the agent to {args.out}")
+    if args.json:
+        args.json.write_text(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

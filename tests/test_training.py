@@ -1,0 +1,355 @@
+"""Tests of the shared GAN loop and of pretraining (SPEC 3, 5, 8)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from personalize.batching import WindowBank
+from personalize.errors import ConfigError, DataError
+from personalize.training import (
+    HOOKS,
+    Distributed,
+    GanLoop,
+    LoopConfig,
+    LoopPlugin,
+    adv_discriminator_loss,
+    adv_generator_loss,
+    id_loss,
+    mix_loss,
+    pretrain,
+    rec_loss,
+    uniform_mix,
+)
+
+# -- loss terms on hand-computed cases ------------------------------------------------------
+
+
+def test_rec_loss_is_mean_l1():
+    pred = torch.tensor([[1.0, 2.0], [3.0, -4.0]])
+    assert float(rec_loss(pred, torch.zeros(2, 2))) == pytest.approx(2.5)
+    assert float(rec_loss(pred, pred)) == 0.0
+
+
+def test_adversarial_losses_with_known_scores():
+    assert float(adv_generator_loss(torch.tensor([1.0, 0.0, 0.5]))) == pytest.approx(0.5)
+    assert float(adv_discriminator_loss(torch.ones(2, 3), torch.zeros(2, 3))) == 0.0
+    assert float(adv_discriminator_loss(torch.zeros(4), torch.ones(4))) == pytest.approx(1.0)
+    # 0.5 * (|0.5 - 1| + |0.25|)
+    real, fake = torch.tensor([0.5]), torch.tensor([0.25])
+    assert float(adv_discriminator_loss(real, fake)) == pytest.approx(0.375)
+
+
+def test_mix_and_id_cross_entropies():
+    # Uniform logits over M modes: CE = log M at every frame.
+    logits = torch.zeros(2, 8, 5)
+    modes = torch.randint(0, 8, (2, 5))
+    assert float(mix_loss(logits, modes)) == pytest.approx(math.log(8), rel=1e-6)
+    # One frame, two modes, logits (0, ln 3): p(mode 1) = 3/4.
+    logits = torch.tensor([[[0.0], [math.log(3.0)]]])
+    assert float(mix_loss(logits, torch.tensor([[1]]))) == pytest.approx(-math.log(0.75))
+    assert float(mix_loss(logits, torch.tensor([[0]]))) == pytest.approx(-math.log(0.25))
+    style = torch.tensor([[0.0, 0.0], [2.0, 0.0]])
+    expected = 0.5 * (math.log(2) + math.log(1 + math.exp(-2)))
+    assert float(id_loss(style, torch.tensor([1, 0]))) == pytest.approx(expected, rel=1e-6)
+
+
+# -- fixtures: a tiny experience and an untrained but initialised model ------------------------
+
+
+@pytest.fixture(scope="module")
+def small_source(tiny_corpus):
+    """One minute of the tiny corpus's source speaker (14 windows of 64 frames)."""
+    return tiny_corpus.source.train.subset(minutes=1, seed=0)
+
+
+def _state(model) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def _fresh(small_source, seed: int = 0):
+    """A model with statistics, audio normalization and mode centers, before any step."""
+    result = pretrain(small_source, iterations=0, batch_size=8, seed=seed, device="cpu")
+    bank = WindowBank(
+        small_source.windows(), result.stats, 0, result.model.mode_centers.numpy()
+    )
+    return result.model, bank
+
+
+# -- determinism ------------------------------------------------------------------------
+
+
+def test_pretraining_is_deterministic_per_seed(small_source):
+    kwargs = dict(iterations=4, batch_size=8, device="cpu")
+    a = pretrain(small_source, seed=0, **kwargs)
+    b = pretrain(small_source, seed=0, **kwargs)
+    c = pretrain(small_source, seed=1, **kwargs)
+    sa, sb, sc = _state(a.model), _state(b.model), _state(c.model)
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert torch.equal(sa[k], sb[k]), k
+    assert [h["d_step"] for h in a.history] == [h["d_step"] for h in b.history]
+    assert a.history == b.history
+    differs = [k for k in sa if not torch.equal(sa[k], sc[k])]
+    assert "generator.output.weight" in differs and "discriminator.score.weight" in differs
+    assert a.iterations == 4 and a.speakers == [small_source.speaker] and a.seconds > 0
+    assert not a.model.training
+
+
+def test_pretraining_rejects_duplicate_speakers(small_source):
+    with pytest.raises(DataError, match="distinct speakers"):
+        pretrain([small_source, small_source], iterations=0)
+    with pytest.raises(DataError, match="at least one"):
+        pretrain([], iterations=0)
+
+
+# -- what a step may change -----------------------------------------------------------------
+
+
+def test_trainable_subset_leaves_other_parameters_bit_identical(small_source):
+    model, bank = _fresh(small_source)
+    gen = model.generator
+    block = list(gen.block("decoder.3").parameters())
+    before = _state(model)
+    loop = GanLoop(
+        model, LoopConfig(iterations=3, batch_size=8, d_prob=0.0),
+        lambda loop: bank.sample(8, loop.sampler), trainable=block,
+    )  # fmt: skip
+    loop.train()
+    after = _state(model)
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert changed == {"generator.decoder.3.conv.weight", "generator.decoder.3.conv.bias",
+                       "generator.decoder.3.norm.weight", "generator.decoder.3.norm.bias"}
+    assert all(not h["d_step"] for h in loop.history) and len(loop.history) == 3
+
+
+def test_d_steps_change_only_the_critics_and_can_be_frozen(small_source):
+    model, bank = _fresh(small_source)
+    before = _state(model)
+    GanLoop(model, LoopConfig(iterations=2, batch_size=8, d_prob=1.0),
+            lambda loop: bank.sample(8, loop.sampler)).train()  # fmt: skip
+    after = _state(model)
+    changed = {k.split(".")[0] for k in before if not torch.equal(before[k], after[k])}
+    # One speaker: P's cross-entropy is 0, so only D moves; the generator never does.
+    assert changed == {"discriminator"}
+    frozen = GanLoop(model, LoopConfig(iterations=2, batch_size=8, d_prob=1.0),
+                     lambda loop: bank.sample(8, loop.sampler), train_critics=False)  # fmt: skip
+    frozen.train()
+    again = _state(model)
+    assert all(torch.equal(after[k], again[k]) for k in after)
+    assert frozen.history == []
+
+
+class _NormProbe(LoopPlugin):
+    """Records the gradient norm left after each step's clipping."""
+
+    def __init__(self):
+        self.g, self.d = [], []
+
+    @staticmethod
+    def _norm(params) -> float:
+        return float(torch.linalg.vector_norm(torch.stack(
+            [p.grad.norm() for p in params if p.grad is not None])))  # fmt: skip
+
+    def after_g_step(self, loop):
+        self.g.append(self._norm(loop.g_params))
+
+    def after_d_step(self, loop):
+        self.d.append(self._norm(loop.critics.parameters()))
+
+
+def test_gradient_clipping_bounds_the_norm(small_source, monkeypatch):
+    model, bank = _fresh(small_source)
+    raw = []
+    clip = torch.nn.utils.clip_grad_norm_
+
+    def spy(params, max_norm, *args, **kwargs):
+        norm = clip(params, max_norm, *args, **kwargs)
+        raw.append(float(norm))
+        return norm
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", spy)
+    probe = _NormProbe()
+    loop = GanLoop(model, LoopConfig(iterations=6, batch_size=8, grad_clip=0.01),
+                   lambda loop: bank.sample(8, loop.sampler), plugins=[probe])  # fmt: skip
+    loop.train()
+    assert probe.g and probe.d
+    assert min(raw) > 0.01  # the raw norms were larger, so clipping was active ...
+    for norm in probe.g + probe.d:  # ... and left exactly the bound
+        assert norm == pytest.approx(0.01, rel=1e-3)
+
+
+# -- hooks, plugins and configuration ----------------------------------------------------
+
+
+class _Recorder(LoopPlugin):
+    def __init__(self):
+        self.calls: list[str] = []
+
+    def g_losses(self, loop, batch, output):
+        assert output.poses.shape == (len(batch), 64, 96)
+        return {"extra": 0.0 * output.poses.mean()}
+
+
+for _hook in HOOKS:
+    setattr(_Recorder, _hook, lambda self, loop, _h=_hook: self.calls.append(_h))
+
+
+def test_every_hook_fires_in_order(small_source):
+    model, bank = _fresh(small_source)
+    rec = _Recorder()
+    loop = GanLoop(model, LoopConfig(iterations=8, batch_size=8),
+                   lambda loop: bank.sample(8, loop.sampler), plugins=[rec])  # fmt: skip
+    loop.train()
+    assert set(rec.calls) == set(HOOKS)
+    assert rec.calls[0] == "before_training" and rec.calls[-1] == "after_training"
+    assert rec.calls.count("before_iteration") == rec.calls.count("after_iteration") == 8
+    kinds = [h["d_step"] for h in loop.history]
+    assert rec.calls.count("before_d_step") == sum(kinds)
+    assert rec.calls.count("after_g_step") == len(kinds) - sum(kinds)
+    assert all("extra" in h for h in loop.history if not h["d_step"])
+    assert all({"rec", "adv", "mix", "id"} <= h.keys() for h in loop.history if not h["d_step"])
+    assert all({"d", "style_encoder"} <= h.keys() for h in loop.history if h["d_step"])
+    assert loop.iteration == 8 and not model.training
+
+
+def test_adversarial_weight_ramps_up(small_source):
+    model, bank = _fresh(small_source)
+    loop = GanLoop(model, LoopConfig(iterations=10, adv_ramp=0.5, adv_weight=2.0),
+                   lambda loop: bank.sample(8, loop.sampler))  # fmt: skip
+    weights = []
+    for i in range(10):
+        loop.iteration = i
+        weights.append(loop.adv_weight)
+    np.testing.assert_allclose(weights[:5], [0.4, 0.8, 1.2, 1.6, 2.0])
+    assert weights[5:] == [2.0] * 5
+
+
+def test_configuration_errors(small_source):
+    model, bank = _fresh(small_source)
+    with pytest.raises(ConfigError, match="empty"):
+        GanLoop(model, LoopConfig(), lambda loop: bank.all(), trainable=[])
+    with pytest.raises(ValueError, match="extra"):
+        LoopConfig(iteratons=3)
+    with pytest.raises(DataError, match="no training windows"):
+        uniform_mix([], 8)
+
+
+def test_uniform_mix_draws_from_every_bank(small_source):
+    model, bank = _fresh(small_source)
+    other = WindowBank(small_source.windows(), _fresh_stats(small_source), 1,
+                       model.mode_centers.numpy())  # fmt: skip
+    loop = GanLoop(model, LoopConfig(), lambda loop: bank.all())
+    batch = uniform_mix([bank, other], 64)(loop)
+    assert len(batch) == 64 and set(batch.speaker.tolist()) == {0, 1}
+
+
+def _fresh_stats(exp):
+    from personalize.data.poses import PoseStats
+
+    return PoseStats.fit(exp.windows().poses)
+
+
+def test_batch_shard_takes_every_world_th_row(small_source):
+    model, bank = _fresh(small_source)
+    batch = bank.take(torch.arange(8))
+    shard = batch.shard(1, 2)
+    assert len(shard) == 4
+    assert torch.equal(shard.audio, batch.audio[1::2])
+    assert torch.equal(shard.target, batch.target[1::2])
+    assert torch.equal(shard.modes, batch.modes[1::2])
+
+
+def test_distributed_from_env_without_torchrun(monkeypatch):
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    dist = Distributed.from_env()
+    assert (dist.rank, dist.world_size, dist.enabled) == (0, 1, False)
+    monkeypatch.setenv("WORLD_SIZE", "1")
+    assert not Distributed.from_env().enabled
+
+
+# -- progress -----------------------------------------------------------------------------
+
+
+class _FakeProgress:
+    instances: list[_FakeProgress] = []
+
+    def __init__(self, *columns, **kwargs):
+        self.kwargs, self.updates, self.closed = kwargs, [], False
+        _FakeProgress.instances.append(self)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.closed = True
+
+    def add_task(self, description, total, **fields):
+        self.description, self.total = description, total
+        return 0
+
+    def update(self, task, advance=0, **fields):
+        self.updates.append((advance, fields))
+
+
+def test_progress_flag(small_source, monkeypatch):
+    import rich.progress
+
+    monkeypatch.setattr(rich.progress, "Progress", _FakeProgress)
+    _FakeProgress.instances.clear()
+    model, bank = _fresh(small_source)
+    loop = GanLoop(model, LoopConfig(iterations=5, batch_size=8),
+                   lambda loop: bank.sample(8, loop.sampler))  # fmt: skip
+    loop.train(progress="pretraining source")
+    (bar,) = _FakeProgress.instances
+    assert bar.description == "pretraining source" and bar.total == 5 and bar.closed
+    assert sum(a for a, _ in bar.updates) == 5
+    infos = [f["info"] for _, f in bar.updates if "info" in f]
+    assert infos and all(i.startswith("L_rec ") for i in infos)
+    assert bar.kwargs.get("transient") is True
+    loop.train(2, progress=True)
+    assert _FakeProgress.instances[-1].description == "training"
+    count = len(_FakeProgress.instances)
+    loop.train(2, progress=False)
+    assert len(_FakeProgress.instances) == count  # no bar at all
+    pretrain(small_source, iterations=2, batch_size=8, device="cpu", progress=True)
+    assert len(_FakeProgress.instances) == count + 1
+
+
+# -- pretraining learns ---------------------------------------------------------------------
+
+
+def test_pretrain_scores_validation_next_to_the_mean_pose(small_source, tiny_corpus):
+    from personalize.evaluation import evaluate_model, mean_pose_scores
+
+    test = tiny_corpus.source.test
+    result = pretrain(small_source, iterations=2, batch_size=8, device="cpu", validation=test)
+    assert set(result.validation) == set(result.baseline) == {
+        "pck", "l1", "fid", "w1_speed", "w1_accel",
+    }  # fmt: skip
+    assert result.baseline == mean_pose_scores(result.stats, test)
+    assert result.validation == evaluate_model(result.model, result.stats, test, 0)
+
+
+def test_pretraining_learns_the_motion_of_the_source(tiny_agent_session, tiny_corpus):
+    """The session's tiny agent (400 iterations on 4 minutes) against the mean pose.
+
+    Held-out FID and the W1 distances of joint speed and acceleration fall far below those of
+    the constant mean pose. PCK does not reliably beat the mean pose at this budget: measured
+    over seeds it stays within a few points of it (below while the adversarial weight ramps
+    up), so the test only requires that it does not collapse (see docs/performance.md).
+    """
+    from personalize.evaluation import evaluate_model, mean_pose_scores
+
+    agent, test = tiny_agent_session, tiny_corpus.source.test
+    scores = evaluate_model(agent.model, agent.stats, test, 0)
+    base = mean_pose_scores(agent.stats, test)
+    assert scores["fid"] < 0.6 * base["fid"]
+    assert scores["w1_speed"] < 0.6 * base["w1_speed"]
+    assert scores["w1_accel"] < base["w1_accel"]
+    assert scores["pck"] > base["pck"] - 0.1
+    rec = [h["rec"] for h in agent.pretrain_result.history if "rec" in h]
+    assert np.mean(rec[-20:]) < np.mean(rec[:20])
