@@ -106,8 +106,16 @@ def curve(args) -> None:
                 agent.learn_speaker(target.name, exp, strategy="adapter", rank=rank,
                                     iterations=iterations, holdout=0)  # fmt: skip
                 scores.append(agent.evaluate(target.test, speaker=target.name)["pck"])
-            print(json.dumps({"rank": rank, "iterations": iterations,
-                              "mean_test_pck": round(float(np.mean(scores)), 4)}), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "rank": rank,
+                        "iterations": iterations,
+                        "mean_test_pck": round(float(np.mean(scores)), 4),
+                    }
+                ),
+                flush=True,
+            )
 
 
 def main() -> None:

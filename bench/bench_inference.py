@@ -95,9 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                 "x_real_time": args.seconds / total,
                 "features_seconds": features,
                 "model_seconds": model,
-                "generator_parameters": sum(
-                    p.numel() for p in agent.model.generator.parameters()
-                ),
+                "generator_parameters": sum(p.numel() for p in agent.model.generator.parameters()),
                 "runs": args.runs,
                 "device": args.device,
                 "threads": torch.get_num_threads(),

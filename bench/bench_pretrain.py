@@ -69,18 +69,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{platform.processor() or platform.machine()}",
         flush=True,
     )
-    if args.log_every > 0:
-        original = T.GanLoop.__init__
-
-        def init(self, *a, **k):
-            original(self, *a, **k)
-            self.plugins.append(_Log(args.log_every))
-
-        T.GanLoop.__init__ = init
+    plugins = [_Log(args.log_every)] if args.log_every > 0 else []
     start = time.perf_counter()
     agent = Agent.pretrain(
         source.train, preset=args.preset, iterations=args.iterations, seed=args.seed,
-        validation=source.test, device=args.device,
+        validation=source.test, device=args.device, plugins=plugins,
     )  # fmt: skip
     wall = time.perf_counter() - start
     result = agent.pretrain_result

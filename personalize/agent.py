@@ -66,9 +66,7 @@ class LearningReport:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (without the per-step history)."""
-        return {
-            k: v for k, v in self.__dict__.items() if k != "history"
-        }
+        return {k: v for k, v in self.__dict__.items() if k != "history"}
 
 
 def _tensor_bytes(tensors: dict[str, torch.Tensor | np.ndarray]) -> bytes:
@@ -221,8 +219,11 @@ class Agent:
                     name=validate_speaker_name(exp.speaker),
                     row=row,
                     strategy="pretrain",
-                    strategy_config={"preset": preset, "iterations": result.iterations,
-                                     "seed": seed},
+                    strategy_config={
+                        "preset": preset,
+                        "iterations": result.iterations,
+                        "seed": seed,
+                    },
                     data_seconds=exp.duration,
                     metrics=result.validation,
                     data_source=exp.source,

@@ -259,9 +259,7 @@ class GanLoop:
         self.device = model.device
         self.generator = generator if generator is not None else model.generator
         self.critics = _Critics(model.discriminator, model.style_encoder)
-        params = (
-            list(trainable) if trainable is not None else self.generator.trainable_parameters()
-        )
+        params = list(trainable) if trainable is not None else self.generator.trainable_parameters()
         if not params:
             raise ConfigError("nothing to train: the trainable parameter set is empty")
         self.g_params = params
@@ -557,6 +555,7 @@ def pretrain(
     progress: bool | str = False,
     dist: Distributed | None = None,
     adv_weight: float = 1.0,
+    plugins: Sequence[LoopPlugin] = (),
     **model_overrides,
 ) -> PretrainResult:
     """Pretrain a source model on one or more high-resource speakers.
@@ -576,6 +575,7 @@ def pretrain(
         adv_weight: weight of the adversarial term (after its ramp).
         progress: show a rich progress bar (a string sets its label).
         dist: distributed context (default: read from the torchrun environment).
+        plugins: loop plugins (logging, checkpoints) run with the training loop.
         **model_overrides: fields of :class:`ModelConfig` to override.
 
     Returns:
@@ -605,15 +605,13 @@ def pretrain(
     model.mode_centers.copy_(torch.from_numpy(fit_modes(z_all, config.num_modes, seed=seed)))
     model.to(device)
     centers = model.mode_centers.cpu().numpy()
-    banks = [
-        WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)
-    ]
+    banks = [WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)]
     iterations = iterations if iterations is not None else (3000 if preset == "cpu" else 4000)
     loop_config = LoopConfig(
         iterations=iterations, batch_size=batch_size, lr=lr, seed=seed, adv_weight=adv_weight
     )
     start = time.perf_counter()
-    loop = GanLoop(model, loop_config, uniform_mix(banks, batch_size), dist=dist)
+    loop = GanLoop(model, loop_config, uniform_mix(banks, batch_size), plugins=plugins, dist=dist)
     loop.train(progress=progress)
     seconds = time.perf_counter() - start
     result = PretrainResult(

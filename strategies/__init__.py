@@ -1,7 +1,7 @@
 """Learning strategies, one module per method (SPEC 5), resolved by name.
 
-    from strategies import get_strategy, available
-    get_strategy("cdiffgan")
+from strategies import get_strategy, available
+get_strategy("cdiffgan")
 """
 
 # Built-in strategies register themselves on import.

@@ -51,7 +51,11 @@ class Adapter(Strategy):
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         base = ctx.model.generator
         adapter = SpeakerAdapter(
-            base, ctx.row, self.config.rank, self.config.blocks, self.config.alpha,
+            base,
+            ctx.row,
+            self.config.rank,
+            self.config.blocks,
+            self.config.alpha,
             seed=self.config.seed,
         ).to(ctx.device)
         critics = copy.deepcopy(

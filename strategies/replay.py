@@ -229,4 +229,3 @@ class Replay(Strategy):
         memory = {k: m for k, m in ctx.memory.items() if k not in buffer.entries}
         memory.update(buffer.memory())
         return StrategyOutcome(self.config.iterations, loop.history, memory)
-

@@ -43,9 +43,7 @@ def test_speakers_become_an_avalanche_scenario_with_task_labels(setup):
 
 
 def _evaluator(agent, log: io.StringIO):
-    return EvaluationPlugin(
-        *pose_metrics(agent.stats), loggers=[TextLogger(log)], collect_all=True
-    )
+    return EvaluationPlugin(*pose_metrics(agent.stats), loggers=[TextLogger(log)], collect_all=True)
 
 
 def test_our_strategy_runs_as_an_avalanche_template_with_plugin_metrics(setup):

@@ -292,4 +292,3 @@ def test_joint_trains_on_every_remembered_speaker(tiny_agent, tiny_corpus, monke
     np.testing.assert_array_equal(
         tiny_agent.memory[second.name].tensors["poses"], train.windows(hop=WINDOW).poses
     )
-

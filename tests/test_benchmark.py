@@ -96,3 +96,14 @@ def test_a_different_configuration_is_refused(small_run):
     out, _ = small_run
     with pytest.raises(ConfigError, match="another configuration"):
         run_benchmark(BenchmarkConfig(**{**SMALL, "iterations": 9}), out)
+
+
+def test_a_run_can_be_reported_for_a_subset_of_its_strategies(small_run, monkeypatch):
+    out, result = small_run
+    from personalize.agent import Agent
+
+    monkeypatch.setattr(Agent, "learn_speaker", lambda *a, **k: pytest.fail("retrained"))
+    first = SMALL["strategies"][0]
+    again = run_benchmark(BenchmarkConfig(**{**SMALL, "strategies": [first]}), out, report=False)
+    assert [c["strategy"] for c in again["cells"]] == [first]
+    assert _same(again["cells"][0]["R"], result["cells"][0]["R"])

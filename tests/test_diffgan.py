@@ -57,9 +57,7 @@ def test_shift_optimization_moves_towards_the_target(tiny_agent):
     assert all(p.grad is None for p in gen.parameters())  # weights stay frozen
 
 
-def test_diffgan_leaves_parameters_outside_the_trainable_set_bit_identical(
-    tiny_agent, tiny_corpus
-):
+def test_diffgan_leaves_parameters_outside_the_trainable_set_bit_identical(tiny_agent, tiny_corpus):
     before = {k: v.clone() for k, v in tiny_agent.model.generator.state_dict().items()}
     name, exp = _exp(tiny_corpus, 0)
     tiny_agent.learn_speaker(name, exp, strategy="diffgan", **FAST)
@@ -80,9 +78,7 @@ def test_diffgan_leaves_parameters_outside_the_trainable_set_bit_identical(
     for table in ("style.weight", "latent.weight"):
         old = before[table]
         assert torch.equal(gen.state_dict()[table][: len(old)], old)
-    assert torch.equal(
-        gen.state_dict()["encoder.project.weight"], before["encoder.project.weight"]
-    )
+    assert torch.equal(gen.state_dict()["encoder.project.weight"], before["encoder.project.weight"])
 
 
 def test_cdiffgan_keeps_inputs_only_and_balances_batches(tiny_agent, tiny_corpus):

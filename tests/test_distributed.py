@@ -41,7 +41,7 @@ TOLERANCE = 1e-4
 
 # Run under torchrun: wraps GanLoop's steps so that each distributed step is preceded by the
 # one-process step on the same global batch at the same weights, and compares the gradients.
-STEP_CHECKER = r'''
+STEP_CHECKER = r"""
 import json, sys
 import torch
 import personalize.training as T
@@ -94,7 +94,7 @@ rank = records[0]["rank"] if records else 0
 with open(f"{report}.{rank}.json", "w") as f:
     json.dump(records, f)
 sys.exit(code)
-'''
+"""
 
 
 def _env() -> dict[str, str]:

@@ -128,8 +128,9 @@ def test_pose_stats_encode_decode_round_trip():
     back = stats.decode(z)
     rel = P.neck_relative(frames)
     np.testing.assert_allclose(back[:, P.MODEL_JOINTS], rel[:, P.MODEL_JOINTS], atol=1e-3)
-    np.testing.assert_allclose(back[:, [7, 8, 9]], np.broadcast_to(stats.fill[[7, 8, 9]],
-                                                                   (200, 3, 2)))
+    np.testing.assert_allclose(
+        back[:, [7, 8, 9]], np.broadcast_to(stats.fill[[7, 8, 9]], (200, 3, 2))
+    )
     # Window batches keep their leading dimensions.
     assert stats.encode(frames.reshape(4, 50, 52, 2)).shape == (4, 50, 96)
 

@@ -147,9 +147,7 @@ def test_learns_two_speakers_in_sequence(name, tiny_agent, tiny_corpus):
 def test_loop_fires_every_hook(tiny_agent, tiny_corpus):
     model = tiny_agent.model.clone()
     target = tiny_corpus.targets[0]
-    bank = WindowBank(
-        target.train.windows(), tiny_agent.stats, 0, model.mode_centers.cpu().numpy()
-    )
+    bank = WindowBank(target.train.windows(), tiny_agent.stats, 0, model.mode_centers.cpu().numpy())
     flags = FlagHooks()
     loop = GanLoop(
         model,

@@ -73,9 +73,7 @@ def _state(model) -> dict[str, torch.Tensor]:
 def _fresh(small_source, seed: int = 0):
     """A model with statistics, audio normalization and mode centers, before any step."""
     result = pretrain(small_source, iterations=0, batch_size=8, seed=seed, device="cpu")
-    bank = WindowBank(
-        small_source.windows(), result.stats, 0, result.model.mode_centers.numpy()
-    )
+    bank = WindowBank(small_source.windows(), result.stats, 0, result.model.mode_centers.numpy())
     return result.model, bank
 
 
@@ -121,8 +119,12 @@ def test_trainable_subset_leaves_other_parameters_bit_identical(small_source):
     loop.train()
     after = _state(model)
     changed = {k for k in before if not torch.equal(before[k], after[k])}
-    assert changed == {"generator.decoder.3.conv.weight", "generator.decoder.3.conv.bias",
-                       "generator.decoder.3.norm.weight", "generator.decoder.3.norm.bias"}
+    assert changed == {
+        "generator.decoder.3.conv.weight",
+        "generator.decoder.3.conv.bias",
+        "generator.decoder.3.norm.weight",
+        "generator.decoder.3.norm.bias",
+    }
     assert all(not h["d_step"] for h in loop.history) and len(loop.history) == 3
 
 

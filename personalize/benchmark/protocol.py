@@ -252,6 +252,11 @@ def _finish_cell(strategy, seed, data, steps, done: Path, agent_dir: Path) -> di
     return record
 
 
+def _shared(config: dict) -> dict:
+    """The part of a run's configuration that every cell depends on."""
+    return {k: v for k, v in config.items() if k not in ("strategies", "seeds")}
+
+
 def run_benchmark(
     config: BenchmarkConfig | None = None,
     out: str | Path = "benchmark-out",
@@ -274,10 +279,12 @@ def run_benchmark(
     out.mkdir(parents=True, exist_ok=True)
     saved = _read_json(out / "config.json")
     current = config.model_dump(mode="json")
-    if saved is not None and saved != current:
+    # Cells are independent files, so a run may be resumed with more (or fewer) strategies or
+    # seeds; everything that changes what a cell computes must match.
+    if saved is not None and _shared(saved) != _shared(current):
         raise ConfigError(
             f"{out} holds a benchmark run with another configuration; use a new --out or the "
-            "same options to resume it"
+            "same options (strategies and seeds may differ) to resume it"
         )
     _write_json(out / "config.json", current)
     data = load_benchmark_data(config)
@@ -286,11 +293,13 @@ def run_benchmark(
             raise DataError(f"speaker {name!r} has less than {config.minutes} min of train data")
     start = time.perf_counter()
     _source_agent(config, data, out, progress)
-    cells = [
-        run_cell(config, data, strategy, seed, out, progress)
-        for strategy in config.strategies
+    # Seed-major, so that an interrupted run has whole seeds of every strategy to report.
+    by_cell = {
+        (strategy, seed): run_cell(config, data, strategy, seed, out, progress)
         for seed in config.seeds
-    ]
+        for strategy in config.strategies
+    }
+    cells = [by_cell[s, seed] for s in config.strategies for seed in config.seeds]
     result = {"config": current, "cells": cells, "seconds": time.perf_counter() - start}
     if report:
         from personalize.benchmark.report import write_report

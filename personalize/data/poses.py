@@ -69,8 +69,7 @@ def as_joints(poses: np.ndarray) -> np.ndarray:
         lead = arr.shape[:-1]
         return np.swapaxes(arr.reshape(*lead, 2, NUM_JOINTS), -1, -2).astype(np.float32)
     raise PoseError(
-        f"poses have shape {arr.shape}; expected (T, 104) in the PATS x-then-y layout "
-        f"or (T, 52, 2)"
+        f"poses have shape {arr.shape}; expected (T, 104) in the PATS x-then-y layout or (T, 52, 2)"
     )
 
 

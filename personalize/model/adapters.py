@@ -169,8 +169,7 @@ class SpeakerAdapter(nn.Module):
         for key in self.down:
             mix.down[key] = nn.Parameter(torch.cat([self.down[key], other.down[key]]).detach())
             mix.up[key] = nn.Parameter(
-                torch.cat([2 * (1 - weight) * self.up[key], 2 * weight * other.up[key]], 1)
-                .detach()
+                torch.cat([2 * (1 - weight) * self.up[key], 2 * weight * other.up[key]], 1).detach()
             )
         mix.style = nn.Parameter(((1 - weight) * self.style + weight * other.style).detach())
         return mix

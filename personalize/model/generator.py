@@ -70,9 +70,7 @@ class UNet1d(nn.Module):
 
     def __init__(self, channels: int, levels: int):
         super().__init__()
-        self.down = nn.ModuleList(
-            ConvBlock1d(channels, channels, stride=2) for _ in range(levels)
-        )
+        self.down = nn.ModuleList(ConvBlock1d(channels, channels, stride=2) for _ in range(levels))
         self.up = nn.ModuleList(ConvBlock1d(2 * channels, channels) for _ in range(levels))
         self.inner = ConvBlock1d(channels, channels)
 
@@ -121,9 +119,7 @@ class Generator(nn.Module):
         self.text_proj = nn.Conv1d(config.text_dim, h, 1) if config.text_dim else None
         self.fuse = nn.Conv1d(h + extra, h, 1)
         self.unet = UNet1d(h, config.unet_levels)
-        self.cluster = nn.Sequential(
-            ConvBlock1d(h + config.style_dim, h), nn.Conv1d(h, m, 1)
-        )
+        self.cluster = nn.Sequential(ConvBlock1d(h + config.style_dim, h), nn.Conv1d(h, m, 1))
         self.decoder = nn.ModuleList(
             ConvBlock1d((h + config.style_dim) * m if i == 0 else g * m, g * m, groups=m)
             for i in range(config.decoder_blocks)

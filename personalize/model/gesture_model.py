@@ -145,8 +145,10 @@ def load_config(path: Path) -> ModelConfig:
 
 def save_stats(stats: PoseStats, path: Path) -> None:
     """Pose statistics as safetensors."""
-    save_file({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in stats.to_tensors().items()},
-              str(path))
+    save_file(
+        {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in stats.to_tensors().items()},
+        str(path),
+    )
 
 
 def load_stats(path: Path) -> PoseStats:
