@@ -51,27 +51,19 @@ class Checkpoints(LoopPlugin):
 
 
 def curve(args) -> None:
-    import strategies.base as base
-
     agent = default_source()
     corpus = synthetic.make_corpus(seed=0)
     target = corpus.targets[args.target]
     exp = target.train.subset(minutes=2, seed=0)
     at = [int(x) for x in args.at.split(",")]
-    plugin_box = {}
-    original = base.Strategy.run_loop
-
-    def run_loop(self, ctx, batch_fn, *, plugins=(), **kw):
-        plugin = Checkpoints(at, target.test, ctx.stats, ctx.row)
-        plugin_box["p"] = plugin
-        return original(self, ctx, batch_fn, plugins=[*plugins, plugin], **kw)
-
-    base.Strategy.run_loop = run_loop
+    # The new speaker's row is the next one of the style table.
+    checkpoints = Checkpoints(at, target.test, agent.stats, agent.model.config.num_speakers)
     source_scores = agent.evaluate(target.test, speaker=agent.speakers[0].name)
     print(json.dumps({"source_model": source_scores}))
-    agent.learn_speaker(target.name, exp, strategy=args.strategy, iterations=max(at), holdout=0)
+    agent.learn_speaker(target.name, exp, strategy=args.strategy, iterations=max(at), holdout=0,
+                        plugins=[checkpoints])  # fmt: skip
     print(json.dumps({"strategy": args.strategy, "target": target.name,
-                      "curve": plugin_box["p"].points}))  # fmt: skip
+                      "curve": checkpoints.points}))  # fmt: skip
 
 
 def cost(args) -> None:

@@ -44,6 +44,7 @@ from personalize.storage import (
     write_blob,
     write_manifest,
 )
+from personalize.training import LoopPlugin
 
 
 @dataclass
@@ -438,6 +439,7 @@ class Agent:
         holdout: float = 0.2,
         progress: bool | str = False,
         license: str = "",
+        plugins: Sequence[LoopPlugin] = (),
         **config,
     ) -> LearningReport:
         """Learn a new speaker from an experience, transactionally.
@@ -455,6 +457,7 @@ class Agent:
                 train on everything and skip the metrics).
             progress: show a progress bar.
             license: license/consent note for the speaker's data.
+            plugins: loop plugins run with the strategy's training loops (e.g. logging).
             **config: the strategy's settings (e.g. ``iterations=300``).
 
         Returns:
@@ -502,6 +505,7 @@ class Agent:
             memory={k: v for k, v in self.memory.items() if k != name},
             device=work.device,
             progress=progress if progress is not True else f"learning {name} ({strategy})",
+            plugins=list(plugins),
         )
         start = time.perf_counter()
         outcome = plugin.learn(ctx)

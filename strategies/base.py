@@ -90,6 +90,8 @@ class LearningContext:
         memory: what the agent kept of earlier speakers, by name.
         device: the training device.
         progress: show a progress bar.
+        plugins: extra loop plugins of the caller (logging, checkpoint scores), run by every
+            loop the strategy runs.
     """
 
     model: GestureModel
@@ -102,6 +104,7 @@ class LearningContext:
     memory: dict[str, SpeakerMemory]
     device: torch.device
     progress: bool | str = False
+    plugins: list[LoopPlugin] = field(default_factory=list)
 
     def new_bank(self) -> WindowBank:
         """The new speaker's training windows, z-normalized and mode-labelled."""
@@ -175,7 +178,7 @@ class Strategy:
             batch_fn,
             trainable=trainable,
             train_critics=train_critics,
-            plugins=list(plugins),
+            plugins=[*plugins, *ctx.plugins],
             generator=generator,
         )
         try:
