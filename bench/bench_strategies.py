@@ -60,9 +60,10 @@ def curve(args) -> None:
     checkpoints = Checkpoints(at, target.test, agent.stats, agent.model.config.num_speakers)
     source_scores = agent.evaluate(target.test, speaker=agent.speakers[0].name)
     print(json.dumps({"source_model": source_scores}))
+    settings = json.loads(args.settings)
     agent.learn_speaker(target.name, exp, strategy=args.strategy, iterations=max(at), holdout=0,
-                        plugins=[checkpoints])  # fmt: skip
-    print(json.dumps({"strategy": args.strategy, "target": target.name,
+                        plugins=[checkpoints], **settings)  # fmt: skip
+    print(json.dumps({"strategy": args.strategy, "settings": settings, "target": target.name,
                       "curve": checkpoints.points}))  # fmt: skip
 
 
@@ -93,6 +94,7 @@ def main() -> None:
     c.add_argument("--strategy", default="cdiffgan")
     c.add_argument("--target", type=int, default=0)
     c.add_argument("--at", default="50,100,200,300,400,600,800,1000,1500,2000,3000,4000")
+    c.add_argument("--settings", default="{}", help='strategy settings as JSON, e.g. {"lr": 1e-3}')
     k = sub.add_parser("cost")
     k.add_argument("--strategies", default="")
     args = parser.parse_args()

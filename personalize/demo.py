@@ -32,8 +32,8 @@ from personalize.errors import ConfigError, DataError, PersonalizeError
 PREFERRED_STRATEGIES = ("cdiffgan", "replay", "finetune")
 """The demo's strategy when none is given: the first of these that is registered."""
 
-PRETRAIN_ITERATIONS = 2000
-"""Default source pretraining iterations of the demo (when the source model is not cached)."""
+PRETRAIN_ITERATIONS = 1000
+"""Default source pretraining iterations of the demo (the ``cpu`` preset's schedule)."""
 
 ITERATIONS = {"cdiffgan": 300, "diffgan": 300}
 """Default iterations per new speaker, by strategy (others: :data:`DEFAULT_ITERATIONS`).

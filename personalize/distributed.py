@@ -9,7 +9,7 @@ model with :meth:`GestureModel.save_pretrained` and a ``result.json``.
 Two CPU processes on one machine::
 
     OMP_NUM_THREADS=1 python -m torch.distributed.run --nproc_per_node=2 --standalone \\
-        -m personalize.distributed --out runs/source --synthetic-seed 0 --iterations 3000
+        -m personalize.distributed --out runs/source --synthetic-seed 0 --iterations 1000
 
 A speaker folder (``<clip>.wav`` + ``<clip>.npz`` pairs, SPEC 9) instead of synthetic data::
 

@@ -542,6 +542,20 @@ def audio_statistics(experiences: Sequence[Experience]) -> tuple[np.ndarray, np.
     return feats.mean(0), np.maximum(feats.std(0), 1e-3)
 
 
+PRETRAIN_ITERATIONS: dict[str, int] = {"cpu": 1000, "paper": 4000}
+"""Default pretraining schedule per preset.
+
+Measured on the default synthetic source speaker (20 min, ``docs/performance.md``): the ``cpu``
+model's held-out PCK peaks near 1000 iterations (0.669) and then falls as it memorizes the
+training clips (train PCK 0.84 at 1000, 0.93 at 2000; held-out 0.633 at 2000, 0.61 at 3000).
+"""
+
+PRETRAIN_ADV_WEIGHT = 0.1
+"""Default weight of L_adv in pretraining. Departure from SPEC 3 (weight 1): with weight 1 the
+source model's held-out PCK stayed at the mean-pose baseline (0.598 vs 0.593 at 1000
+iterations, 0.585 at 3000), with 0.1 it reaches 0.647; FID is similar (14.6 vs 14.0)."""
+
+
 def pretrain(
     train: Experience | Sequence[Experience],
     *,
@@ -554,7 +568,7 @@ def pretrain(
     device: str | torch.device | None = None,
     progress: bool | str = False,
     dist: Distributed | None = None,
-    adv_weight: float = 1.0,
+    adv_weight: float = PRETRAIN_ADV_WEIGHT,
     plugins: Sequence[LoopPlugin] = (),
     **model_overrides,
 ) -> PretrainResult:
@@ -566,13 +580,14 @@ def pretrain(
     Args:
         train: one experience per source speaker (row i of the style table is speaker i).
         preset: model size preset (``cpu`` or ``paper``).
-        iterations: loop iterations (each a D or G step); default 3000 (``cpu``) or 4000.
+        iterations: loop iterations (each a D or G step); default 1000 (``cpu``) or 4000.
         batch_size: global batch size (split across ranks under torchrun).
         lr: Adam learning rate.
         seed: seeds initialization, sampling and noise: the same seed gives the same model.
         validation: held-out experiences (same speakers) scored at the end with PCK/L1.
         device: training device (default: CUDA when present, else CPU).
-        adv_weight: weight of the adversarial term (after its ramp).
+        adv_weight: weight of the adversarial term (after its ramp); see
+            :data:`PRETRAIN_ADV_WEIGHT`.
         progress: show a rich progress bar (a string sets its label).
         dist: distributed context (default: read from the torchrun environment).
         plugins: loop plugins (logging, checkpoints) run with the training loop.
@@ -606,7 +621,7 @@ def pretrain(
     model.to(device)
     centers = model.mode_centers.cpu().numpy()
     banks = [WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)]
-    iterations = iterations if iterations is not None else (3000 if preset == "cpu" else 4000)
+    iterations = iterations if iterations is not None else PRETRAIN_ITERATIONS.get(preset, 4000)
     loop_config = LoopConfig(
         iterations=iterations, batch_size=batch_size, lr=lr, seed=seed, adv_weight=adv_weight
     )

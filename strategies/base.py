@@ -29,11 +29,17 @@ class StrategyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     iterations: int = 600
-    """Loop iterations (each a D or a G step). The published setting is 4000."""
+    """Loop iterations (each a D or a G step). The published setting is 4000 at lr 1e-4."""
     batch_size: int = 32
-    lr: float = 1e-4
+    lr: float = 1e-3
+    """Adam step size. Departure from SPEC 5 (1e-4): the CPU schedule is 600 iterations, not
+    4000, and at 1e-4 a 2-minute speaker is far from learned after 600 (finetune held-out PCK
+    0.38 vs 0.76 at 1e-3; ``docs/performance.md``)."""
     seed: int = 0
-    adv_weight: float = 1.0
+    adv_weight: float = 0.1
+    """Weight of L_adv. Departure from SPEC 5 (1): against the reused source discriminator a
+    weight of 1 stalls learning (finetune PCK 0.30 after 600 iterations, below the source
+    model's 0.32), as in pretraining (``personalize.training.PRETRAIN_ADV_WEIGHT``)."""
     mix_weight: float = 1.0
     id_weight: float = 0.1
 

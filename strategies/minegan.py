@@ -56,6 +56,8 @@ class MineGANConfig(StrategyConfig):
     """λ_GP of the WGAN-GP gradient penalty."""
     mix_weight: float = 0.0
     """L_mix is a paired per-frame term; MineGAN has no paired loss, so it is off by default."""
+    adv_weight: float = 1.0
+    """The adversarial term is MineGAN's only training signal (no L1), so it keeps weight 1."""
 
 
 class Miner(nn.Module):
