@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import default_source  # noqa: E402
+from common import Checkpoints, default_source  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
 
@@ -96,26 +96,23 @@ def parallel(args) -> None:
 def curve(args) -> None:
     source = default_source()
     corpus = synthetic.make_corpus(seed=0)
-    for rank in (2, 4, 8):
-        for iterations in (100, 200, 300, 600):
-            scores = []
-            for target in corpus.targets:
-                agent = copy.deepcopy(source)
-                agent.path = None
-                exp = target.train.subset(minutes=2, seed=0)
-                agent.learn_speaker(target.name, exp, strategy="adapter", rank=rank,
-                                    iterations=iterations, holdout=0)  # fmt: skip
-                scores.append(agent.evaluate(target.test, speaker=target.name)["pck"])
-            print(
-                json.dumps(
-                    {
-                        "rank": rank,
-                        "iterations": iterations,
-                        "mean_test_pck": round(float(np.mean(scores)), 4),
-                    }
-                ),
-                flush=True,
-            )
+    at = [int(x) for x in args.at.split(",")]
+    targets = corpus.targets[: args.targets]
+    for rank in [int(r) for r in args.ranks.split(",")]:
+        points: dict[int, list[float]] = {n: [] for n in at}
+        for target in targets:
+            agent = copy.deepcopy(source)
+            agent.path = None
+            exp = target.train.subset(minutes=2, seed=0)
+            check = Checkpoints(at, target.test, agent.stats, agent.model.config.num_speakers)
+            agent.learn_speaker(target.name, exp, strategy="adapter", rank=rank,
+                                iterations=max(at), holdout=0, plugins=[check])  # fmt: skip
+            for p in check.points:
+                points[p["iterations"]].append(p["pck"])
+        for n, pcks in points.items():
+            row = {"rank": rank, "iterations": n, "targets": len(targets),
+                   "mean_test_pck": round(float(np.mean(pcks)), 4)}  # fmt: skip
+            print(json.dumps(row), flush=True)
 
 
 def main() -> None:
@@ -124,7 +121,10 @@ def main() -> None:
     sub.add_parser("cost")
     p = sub.add_parser("parallel")
     p.add_argument("--workers", type=int, default=2)
-    sub.add_parser("curve")
+    c = sub.add_parser("curve")
+    c.add_argument("--ranks", default="2,4,8")
+    c.add_argument("--at", default="100,200,300,600")
+    c.add_argument("--targets", type=int, default=2, help="first N target speakers")
     args = parser.parse_args()
     {"cost": cost, "parallel": parallel, "curve": curve}[args.what](args)
 

@@ -1,9 +1,9 @@
 """Pretraining the default source model: wall time and held-out quality.
 
-Pretrains the ``cpu`` preset with the default schedule (1000 iterations, batch 32, lr 5e-4, L_adv weight 0.1) on
-the default synthetic source speaker of ``synthetic.make_corpus(seed=0)`` (20 minutes), then
-scores it on the speaker's held-out test clips next to the constant mean-pose baseline (the
-source mean, which every model should beat on PCK and FID).
+Pretrains the ``cpu`` preset with the default schedule (1000 iterations, batch 32, lr 5e-4,
+L_adv weight 0.1) on the default synthetic source speaker of ``synthetic.make_corpus(seed=0)``
+(20 minutes), then scores it on the speaker's held-out test clips next to the constant
+mean-pose baseline (the source mean, which every model should beat on PCK and FID).
 
     python bench/bench_pretrain.py                       # about 5 min on 2 idle cores
     python bench/bench_pretrain.py --json out.json --out agents/source

@@ -14,40 +14,15 @@ import argparse
 import copy
 import json
 import sys
-import time
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import default_source  # noqa: E402
+from common import Checkpoints, default_source  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
-from personalize.evaluation import evaluate_model  # noqa: E402
-from personalize.training import LoopPlugin  # noqa: E402
-
-
-class Checkpoints(LoopPlugin):
-    """Scores the model being trained on held-out data at given iterations (eval mode)."""
-
-    def __init__(self, at, test, stats, row):
-        self.at, self.test, self.stats, self.row = set(at), test, stats, row
-        self.points: list[dict] = []
-        self.start = time.perf_counter()
-
-    def after_iteration(self, loop) -> None:
-        n = loop.iteration + 1
-        if n not in self.at:
-            return
-        paused = time.perf_counter()
-        loop.model.eval()
-        with torch.no_grad():
-            scores = evaluate_model(loop.model, self.stats, self.test, self.row)
-        loop.model.train()
-        self.points.append({"iterations": n, "seconds": paused - self.start, **scores})
-        print(json.dumps(self.points[-1]), flush=True)
-        self.start += time.perf_counter() - paused  # do not count evaluation time
 
 
 def curve(args) -> None:

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from pathlib import Path
 
+import torch
+
 from personalize import Agent, synthetic
+from personalize.evaluation import evaluate_model
+from personalize.training import LoopPlugin
 
 
 def cache_root() -> Path:
@@ -22,7 +27,7 @@ def default_source(seed: int = 0, iterations: int | None = None, verbose: bool =
     tag = "default" if iterations is None else str(iterations)
     path = cache_root() / f"bench-source-seed{seed}-it{tag}"
     if (path / "manifest.json").is_file():
-        return Agent.load(path, device="cpu")
+        return _detached(Agent.load(path, device="cpu"))
     corpus = synthetic.make_corpus(seed=seed)
     start = time.perf_counter()
     agent = Agent.pretrain(corpus.source.train, iterations=iterations, seed=seed,
@@ -32,4 +37,37 @@ def default_source(seed: int = 0, iterations: int | None = None, verbose: bool =
     tmp = path.with_name(path.name + ".partial")
     agent.save(tmp)
     tmp.rename(path)
-    return Agent.load(path, device="cpu")
+    return _detached(Agent.load(path, device="cpu"))
+
+
+def _detached(agent: Agent) -> Agent:
+    """The agent in memory only: what a bench teaches it never reaches the cached copy."""
+    agent.path = None
+    return agent
+
+
+class Checkpoints(LoopPlugin):
+    """Scores the generator being trained on held-out data at given iterations (eval mode).
+
+    Evaluation time is not counted in the reported seconds. With a constant learning rate and
+    no adversarial ramp (the strategies' loops), the score at iteration n is the score of an
+    n-iteration run with the same seed.
+    """
+
+    def __init__(self, at, test, stats, row):
+        self.at, self.test, self.stats, self.row = set(at), test, stats, row
+        self.points: list[dict] = []
+        self.start = time.perf_counter()
+
+    def after_iteration(self, loop) -> None:
+        n = loop.iteration + 1
+        if n not in self.at:
+            return
+        paused = time.perf_counter()
+        loop.generator.eval()
+        with torch.no_grad():
+            scores = evaluate_model(loop.model, self.stats, self.test, self.row, loop.generator)
+        loop.generator.train()
+        self.points.append({"iterations": n, "seconds": paused - self.start, **scores})
+        print(json.dumps(self.points[-1]), flush=True)
+        self.start += time.perf_counter() - paused
