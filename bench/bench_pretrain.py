@@ -47,6 +47,31 @@ class _Log(T.LoopPlugin):
               flush=True)  # fmt: skip
 
 
+class _Curve(T.LoopPlugin):
+    """Scores held-out and (a 2-minute slice of) train PCK every ``every`` iterations."""
+
+    def __init__(self, every: int, speaker):
+        from personalize.data.poses import PoseStats
+
+        self.every, self.test = every, speaker.test
+        self.train = speaker.train.subset(minutes=2, seed=0)
+        self.stats = PoseStats.fit(speaker.train.windows().poses)  # what pretrain fits
+
+    def after_iteration(self, loop: T.GanLoop) -> None:
+        if (loop.iteration + 1) % self.every:
+            return
+        from personalize.evaluation import evaluate_model
+
+        loop.model.eval()
+        with torch.no_grad():
+            test = evaluate_model(loop.model, self.stats, self.test, 0)
+            train = evaluate_model(loop.model, self.stats, self.train, 0)
+        loop.model.train()
+        print(f"  curve it {loop.iteration + 1}: held-out PCK {test['pck']:.4f} L1 "
+              f"{test['l1']:.2f} FID {test['fid']:.2f}, train PCK {train['pck']:.4f}",
+              flush=True)  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="cpu")
@@ -54,6 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default=None, help="default: CUDA when present, else CPU")
     parser.add_argument("--log-every", type=int, default=250)
+    parser.add_argument("--adv-weight", type=float, default=T.PRETRAIN_ADV_WEIGHT)
+    parser.add_argument("--lr", type=float, default=5e-4)
+    parser.add_argument(
+        "--curve-every", type=int, default=0,
+        help="also score held-out and train PCK every N iterations (the schedule's curve)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, help="save the pretrained agent here")
     parser.add_argument("--json", type=Path, help="also write the results as JSON here")
     args = parser.parse_args(argv)
@@ -69,16 +100,21 @@ def main(argv: list[str] | None = None) -> int:
         f"{platform.processor() or platform.machine()}",
         flush=True,
     )
-    plugins = [_Log(args.log_every)] if args.log_every > 0 else []
+    plugins: list[T.LoopPlugin] = [_Log(args.log_every)] if args.log_every > 0 else []
+    if args.curve_every > 0:
+        plugins.append(_Curve(args.curve_every, source))
     start = time.perf_counter()
     agent = Agent.pretrain(
         source.train, preset=args.preset, iterations=args.iterations, seed=args.seed,
-        validation=source.test, device=args.device, plugins=plugins,
+        validation=source.test, device=args.device, plugins=plugins, adv_weight=args.adv_weight,
+        lr=args.lr,
     )  # fmt: skip
     wall = time.perf_counter() - start
     result = agent.pretrain_result
     summary = {
         "preset": args.preset,
+        "adv_weight": args.adv_weight,
+        "lr": args.lr,
         "iterations": result.iterations,
         "train_minutes": source.train.duration / 60,
         "pretrain_seconds": result.seconds,
