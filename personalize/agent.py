@@ -600,7 +600,7 @@ class Agent:
         if features is None:
             features = audio_features(audio, sample_rate)
         poses = generate_sequence(
-            self.model, self.stats, features, row, text, self._generator_for(speaker)
+            self.model, self.stats, features, row, text, self.generator_for(speaker)
         )
         return self.stats.encode(poses) if normalized else poses
 
@@ -608,11 +608,12 @@ class Agent:
         """Score the agent on held-out data: ``{"pck", "l1", "fid", "w1_speed", "w1_accel"}``."""
         name = speaker or experience.speaker
         return evaluate_model(
-            self.model, self.stats, experience, self._row(name), self._generator_for(name)
+            self.model, self.stats, experience, self._row(name), self.generator_for(name)
         )
 
-    def _generator_for(self, speaker: str):
-        """The generator for one speaker: the shared one, or seen through its adapter."""
+    def generator_for(self, speaker: str) -> torch.nn.Module | None:
+        """The generator override for one speaker: its adapter over the shared generator, or
+        None when the speaker lives in the shared weights (then use ``model.generator``)."""
         adapter = self.adapters.get(speaker)
         return AdaptedGenerator(self.model.generator, adapter) if adapter is not None else None
 

@@ -254,6 +254,7 @@ class PersonalizeTemplate(BaseTemplate):
         if name not in self.agent.registry:
             return  # not learned yet: nothing to score
         row = self.agent.registry.get(name).row
+        generator = self.agent.generator_for(name)  # an adapter speaker's own view
         windows = self.streams.test[i].windows(WINDOW, WINDOW)
         z_true = self.agent.stats.encode(windows.poses)
         for s in range(0, len(windows), self.eval_batch):
@@ -265,7 +266,9 @@ class PersonalizeTemplate(BaseTemplate):
                 torch.full((len(audio),), i),
             )
             trigger_plugins(self, "before_eval_iteration", **kwargs)
-            self.mb_output = torch.from_numpy(generate_windows(self.agent.model, audio, row, text))
+            self.mb_output = torch.from_numpy(
+                generate_windows(self.agent.model, audio, row, text, generator)
+            )
             trigger_plugins(self, "after_eval_iteration", **kwargs)
 
     def _before_eval_exp(self, **kwargs):

@@ -107,3 +107,21 @@ def test_a_run_can_be_reported_for_a_subset_of_its_strategies(small_run, monkeyp
     again = run_benchmark(BenchmarkConfig(**{**SMALL, "strategies": [first]}), out, report=False)
     assert [c["strategy"] for c in again["cells"]] == [first]
     assert _same(again["cells"][0]["R"], result["cells"][0]["R"])
+
+
+def test_adapter_cells_score_each_speaker_through_its_adapter(small_run):
+    from personalize.agent import Agent
+    from personalize.benchmark.protocol import load_benchmark_data
+
+    out, _ = small_run
+    config = BenchmarkConfig(**{**SMALL, "strategies": ["adapter"]})
+    result = run_benchmark(config, out, report=False)  # same run folder: the source is reused
+    cell = result["cells"][0]
+    agent = Agent.load(out / "cells" / "adapter" / "seed0" / "agent")
+    assert set(agent.adapters) == set(cell["speakers"])
+    tests = {name: test for name, _, test in load_benchmark_data(config).targets}
+    last = np.array(cell["R"]["pck"])[-1]
+    for j, name in enumerate(cell["speakers"]):
+        assert last[j] == pytest.approx(agent.evaluate(tests[name], speaker=name)["pck"])
+    first = np.array(cell["R"]["pck"])
+    assert first[1, 0] == first[0, 0]  # the first speaker's adapter is untouched

@@ -49,7 +49,9 @@ PUBLISHED: dict[str, dict[str, float]] = {
 
 DEFAULT_STRATEGIES = (
     "finetune", "minegan", "replay", "mergan-jtr", "mergan-ra", "diffgan", "cdiffgan", "joint",
+    "adapter",
 )  # fmt: skip
+"""The eight SPEC 5 strategies and the per-speaker adapters of issue 7."""
 
 
 class BenchmarkConfig(BaseModel):
@@ -163,13 +165,14 @@ def _evaluate_all(agent, learned: list[tuple[str, Experience]], m: int):
     poses = {}
     for j, (name, test) in enumerate(learned):
         spk_row = agent.registry.get(name).row
-        scores = evaluate_model(agent.model, agent.stats, test, spk_row)
+        generator = agent.generator_for(name)  # adapter speakers generate through their adapter
+        scores = evaluate_model(agent.model, agent.stats, test, spk_row, generator)
         for k in METRICS:
             row[k][j] = float(scores[k])
         windows = evaluation_windows(test)
-        poses[name] = generate_for_windows(agent.model, agent.stats, windows, spk_row).reshape(
-            -1, 52, 2
-        )
+        poses[name] = generate_for_windows(
+            agent.model, agent.stats, windows, spk_row, generator=generator
+        ).reshape(-1, 52, 2)
     return row, poses
 
 
