@@ -109,19 +109,19 @@ def test_a_run_can_be_reported_for_a_subset_of_its_strategies(small_run, monkeyp
     assert _same(again["cells"][0]["R"], result["cells"][0]["R"])
 
 
-def test_adapter_cells_score_each_speaker_through_its_adapter(small_run):
+def test_adapter_speakers_are_scored_through_their_adapters(small_run):
     from personalize.agent import Agent
-    from personalize.benchmark.protocol import load_benchmark_data
+    from personalize.benchmark.protocol import _evaluate_all, load_benchmark_data
+    from personalize.evaluation import evaluate_model
 
     out, _ = small_run
-    config = BenchmarkConfig(**{**SMALL, "strategies": ["adapter"]})
-    result = run_benchmark(config, out, report=False)  # same run folder: the source is reused
-    cell = result["cells"][0]
-    agent = Agent.load(out / "cells" / "adapter" / "seed0" / "agent")
-    assert set(agent.adapters) == set(cell["speakers"])
-    tests = {name: test for name, _, test in load_benchmark_data(config).targets}
-    last = np.array(cell["R"]["pck"])[-1]
-    for j, name in enumerate(cell["speakers"]):
-        assert last[j] == pytest.approx(agent.evaluate(tests[name], speaker=name)["pck"])
-    first = np.array(cell["R"]["pck"])
-    assert first[1, 0] == first[0, 0]  # the first speaker's adapter is untouched
+    data = load_benchmark_data(BenchmarkConfig(**SMALL))
+    agent = Agent.load(out / "source")
+    agent.path = None
+    (name, train, test), *_ = data.targets
+    agent.learn_speaker(name, train.subset(minutes=1, seed=0), "adapter", iterations=20, lr=1e-2)
+    row, _ = _evaluate_all(agent, [(name, test)], 1)
+    assert row["pck"][0] == pytest.approx(agent.evaluate(test, speaker=name)["pck"])
+    # The same style row through the shared weights alone scores differently.
+    shared = evaluate_model(agent.model, agent.stats, test, agent.registry.get(name).row)
+    assert row["l1"][0] != pytest.approx(shared["l1"])
