@@ -79,9 +79,11 @@ def optimize_shift(
 ) -> torch.Tensor:
     """Step 1: z* minimizing ‖G^{l+1:L}(z*) − Y‖₁ with the weights frozen."""
     gen = model.generator
-    z_star = z_l.detach().clone().requires_grad_(True)
     logits = mode_logits.detach()
     frames = target.shape[0] * target.shape[1]
+    if block + 1 == len(gen.decoder):  # the default, decoder.3: only the output head follows
+        return _shift_through_head(gen, z_l.detach(), logits, target, steps, lr, frames)
+    z_star = z_l.detach().clone().requires_grad_(True)
     for _ in range(steps):
         out = gen.head(gen.run_decoder(z_star, block + 1), logits)
         loss = (out - target).abs().sum() / frames
@@ -89,6 +91,34 @@ def optimize_shift(
         with torch.no_grad():
             z_star -= lr * grad
     return z_star.detach()
+
+
+@torch.no_grad()
+def _shift_through_head(gen, z_l, logits, target, steps, lr, frames) -> torch.Tensor:
+    """``optimize_shift`` when G^{l+1:L} is only the output layer and the mode mixing.
+
+    That map is affine in z: Σ_m p_m (W_m z_m + b_m) = W (p ⊙ z) + Σ_m p_m b_m, with W the M
+    sub-generators' output weights side by side and p ⊙ z each mode's channels scaled by its
+    probability. The L1 gradient is then p ⊙ Wᵀ sign(out − Y) / frames. These are the same
+    steps as autograd through ``head`` (tested to float rounding), on (B, P, T) tensors instead
+    of (B, M, P, T) ones: several times faster on CPU, where these 100 steps per G step are
+    most of DiffGAN's cost.
+    """
+    m, pose = gen.config.num_modes, gen.config.pose_dim
+    b, channels, t = z_l.shape
+    per_mode = channels // m
+    # (M·P, C, 1) grouped weights → W of shape (P, M·C): block m holds W_m.
+    w = gen.output.weight.view(m, pose, per_mode).permute(1, 0, 2).reshape(pose, channels)
+    probs = torch.softmax(logits, dim=1)  # (B, M, T)
+    p = probs.repeat_interleave(per_mode, dim=1)  # (B, M·C, T): each mode's channels
+    bias = torch.einsum("mp,bmt->bpt", gen.output.bias.view(m, pose), probs)
+    y_true = target.transpose(1, 2)  # (B, P, T)
+    w_t = w.t().contiguous()
+    z_star = z_l.clone()
+    for _ in range(steps):
+        out = torch.matmul(w, p * z_star) + bias
+        z_star -= (lr / frames) * p * torch.matmul(w_t, torch.sign(out - y_true))
+    return z_star
 
 
 def shift_mask(z_l: torch.Tensor, z_star: torch.Tensor, k: int) -> torch.Tensor:

@@ -153,3 +153,24 @@ def test_remembered_pseudo_targets_come_from_the_previous_generator(tiny_agent, 
     assert torch.allclose(batch.target, expected)
     assert not bool(batch.real.any())
     assert np.all(batch.speaker.numpy() == 1)
+
+
+def test_closed_form_shift_matches_autograd_through_the_head():
+    from personalize.model import GestureModel, preset_config
+    from strategies.diffgan import optimize_shift
+
+    torch.manual_seed(0)
+    model = GestureModel(preset_config("cpu"))
+    gen, last = model.generator, len(model.generator.decoder) - 1
+    z = torch.randn(6, gen.config.decoder_channels * gen.config.num_modes, 64)
+    logits, target = torch.randn(6, gen.config.num_modes, 64), torch.randn(6, 64, 96)
+    z_star = z.clone().requires_grad_(True)
+    for _ in range(100):  # the definition: SGD on ‖head(z*) − Y‖₁ by autograd
+        loss = (gen.head(z_star, logits) - target).abs().sum() / (6 * 64)
+        (grad,) = torch.autograd.grad(loss, z_star)
+        with torch.no_grad():
+            z_star -= 1.0 * grad
+    fast = optimize_shift(model, z, logits, target, last, 100, 1.0)
+    # Float rounding can flip sign(out − Y) where out ≈ Y: a few elements drift by ~1e-4.
+    torch.testing.assert_close(fast, z_star.detach(), rtol=1e-3, atol=1e-3)
+    assert not torch.equal(fast, z)  # it moved
