@@ -329,9 +329,7 @@ def demo(
     iterations: Annotated[
         int | None,
         typer.Option(
-            help="Training iterations per new speaker (default: "
-            f"{_demo.ITERATIONS.get('cdiffgan')} for cdiffgan, {_demo.DEFAULT_ITERATIONS} for "
-            "finetune or replay).",
+            help="Training iterations per new speaker (default: the strategy's, 600).",
             min=1,
             rich_help_panel=_TRAIN,
         ),

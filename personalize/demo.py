@@ -35,15 +35,6 @@ PREFERRED_STRATEGIES = ("cdiffgan", "replay", "finetune")
 PRETRAIN_ITERATIONS = 1000
 """Default source pretraining iterations of the demo (the ``cpu`` preset's schedule)."""
 
-ITERATIONS = {"cdiffgan": 300, "diffgan": 300}
-"""Default iterations per new speaker, by strategy (others: :data:`DEFAULT_ITERATIONS`).
-
-Sized so that the whole demo finishes in under 10 minutes on 2 CPU cores: a DiffGAN G step
-runs ``shift_steps`` (100) extra optimization steps, so those strategies cost about 3x more
-per iteration than ``finetune`` or ``replay``.
-"""
-
-DEFAULT_ITERATIONS = 600
 
 DEMO_CORPUS: dict[str, float] = {"source_minutes": 20.0, "test_minutes": 2.5}
 """Sizes of the demo corpus (target training minutes follow ``--minutes``)."""
@@ -244,7 +235,7 @@ def run_demo(
 
     Args:
         out: output folder (created); must not hold an earlier demo unless ``overwrite``.
-        iterations: training iterations per target speaker (default: :data:`ITERATIONS`).
+        iterations: training iterations per target speaker (default: the strategy's).
         pretrain_iterations: iterations of source pretraining (when not cached).
         strategy: a registered strategy; default the first of :data:`PREFERRED_STRATEGIES`.
         minutes: minutes of data per target speaker (default 2).
@@ -281,7 +272,10 @@ def run_demo(
         shutil.rmtree(agent_dir, ignore_errors=True)
         (out / "scores.json").unlink(missing_ok=True)
     name, why = choose_strategy(strategy)
-    iterations = iterations or ITERATIONS.get(name, DEFAULT_ITERATIONS)
+    import strategies
+
+    settings = {"seed": seed} if iterations is None else {"seed": seed, "iterations": iterations}
+    iterations = strategies.make_strategy(name, **settings).config.iterations
 
     def say(text: str) -> None:
         console.print(text, markup=False, highlight=False, soft_wrap=True)
