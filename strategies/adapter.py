@@ -36,8 +36,10 @@ class AdapterConfig(StrategyConfig):
     alpha: float = 1.0
     """Scale of the deltas, ΔW = α / r · B A."""
     iterations: int = 300
-    lr: float = 1e-3
-    """Adapters start at zero and are small: a larger step than full fine-tuning."""
+    lr: float = 3e-3
+    """Adapters start at zero and are small: a larger step than full fine-tuning. Measured on
+    oliver (2 min): held-out PCK 0.78 after 300 iterations at 3e-3, 0.45 at 1e-3 (which needs
+    600 to reach 0.76); rank 2, 4 and 8 are within 0.015 of each other."""
     id_weight: float = 1.0
 
 
