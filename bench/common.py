@@ -41,9 +41,13 @@ def default_source(seed: int = 0, iterations: int | None = None, verbose: bool =
 
 
 def _detached(agent: Agent) -> Agent:
-    """The agent in memory only: what a bench teaches it never reaches the cached copy."""
-    agent.path = None
-    return agent
+    """A private copy of the cached agent: what a bench teaches it never reaches the cache."""
+    import shutil
+    import tempfile
+
+    copy = Path(tempfile.mkdtemp(prefix="bench-source-")) / "agent"
+    shutil.copytree(agent.path, copy)
+    return Agent.load(copy, device="cpu")
 
 
 class Checkpoints(LoopPlugin):
