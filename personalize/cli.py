@@ -1086,6 +1086,14 @@ def benchmark(
             help="Comma-separated new speakers, in learning order.", rich_help_panel=_DATA
         ),
     ] = None,
+    finished_only: Annotated[
+        bool,
+        typer.Option(
+            "--finished-only",
+            help="Train nothing: report the cells of --out that are already finished.",
+            rich_help_panel=_OUT,
+        ),
+    ] = False,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the summary as JSON.", rich_help_panel=_OUT)
     ] = False,
@@ -1112,7 +1120,12 @@ def benchmark(
         raise ConfigError(f"invalid benchmark options: {error}") from None
     if data is not None and not data.is_dir():
         raise DataError(f"data folder {str(data)!r} does not exist")
-    result = run_benchmark(config, out_dir, progress=bool(_bar("benchmark", not as_json)))
+    result = run_benchmark(
+        config,
+        out_dir,
+        progress=bool(_bar("benchmark", not as_json)) and not finished_only,
+        finished_only=finished_only,
+    )
     summary = summarize(result)
     if as_json:
         _print_json({"out": str(out_dir), "summary": summary, "seconds": result["seconds"]})

@@ -125,3 +125,20 @@ def test_adapter_speakers_are_scored_through_their_adapters(small_run):
     # The same style row through the shared weights alone scores differently.
     shared = evaluate_model(agent.model, agent.stats, test, agent.registry.get(name).row)
     assert row["l1"][0] != pytest.approx(shared["l1"])
+
+
+def test_finished_only_reports_the_finished_cells_and_trains_nothing(small_run, monkeypatch):
+    out, result = small_run
+    from personalize.agent import Agent
+
+    monkeypatch.setattr(Agent, "learn_speaker", lambda *a, **k: pytest.fail("trained"))
+    monkeypatch.setattr(Agent, "pretrain", lambda *a, **k: pytest.fail("pretrained"))
+    wider = {**SMALL, "seeds": [0, 1]}  # seed 1 was never run
+    again = run_benchmark(BenchmarkConfig(**wider), out, finished_only=True, report=False)
+    assert [(c["strategy"], c["seed"]) for c in again["cells"]] == [
+        ("finetune", 0), ("cdiffgan", 0)
+    ]  # fmt: skip
+    assert again["config"]["seeds"] == [0]
+    assert _same(again["cells"], result["cells"])
+    with pytest.raises(ConfigError, match="no finished cell"):
+        run_benchmark(BenchmarkConfig(**{**SMALL, "seeds": [5]}), out, finished_only=True)

@@ -255,6 +255,27 @@ def _finish_cell(strategy, seed, data, steps, done: Path, agent_dir: Path) -> di
     return record
 
 
+def _report_finished(config: BenchmarkConfig, out: Path, report: bool) -> dict:
+    """The finished cells of ``config``'s strategies and seeds, reported without training."""
+    cells = [
+        cell
+        for strategy in config.strategies
+        for seed in config.seeds
+        if (cell := _read_json(out / "cells" / strategy / f"seed{seed}.json")) is not None
+    ]
+    if not cells:
+        raise ConfigError(f"{out} holds no finished cell of these strategies and seeds")
+    done_seeds = sorted({c["seed"] for c in cells})
+    current = config.model_copy(update={"seeds": done_seeds}).model_dump(mode="json")
+    total = float(sum(sum(c["seconds"]) for c in cells))
+    result = {"config": current, "cells": cells, "seconds": total}
+    if report:
+        from personalize.benchmark.report import write_report
+
+        write_report(result, out, load_benchmark_data(config))
+    return result
+
+
 def _shared(config: dict) -> dict:
     """The part of a run's configuration that every cell depends on."""
     return {k: v for k, v in config.items() if k not in ("strategies", "seeds")}
@@ -266,8 +287,12 @@ def run_benchmark(
     *,
     progress: bool = False,
     report: bool = True,
+    finished_only: bool = False,
 ) -> dict:
     """Run every (strategy, seed) cell, resuming finished ones, and write the report.
+
+    With ``finished_only``, nothing is trained: the report covers the cells that are already
+    finished (e.g. while other processes are still running the remaining seeds).
 
     Raises:
         ConfigError: if ``out`` holds a run with a different configuration, or a strategy is
@@ -289,6 +314,8 @@ def run_benchmark(
             f"{out} holds a benchmark run with another configuration; use a new --out or the "
             "same options (strategies and seeds may differ) to resume it"
         )
+    if finished_only:
+        return _report_finished(config, out, report)
     _write_json(out / "config.json", current)
     data = load_benchmark_data(config)
     for name, train, _ in data.targets:

@@ -51,10 +51,10 @@ def _pm(entry: dict, key: str, fmt: str) -> str:
 def markdown_table(summary: dict[str, dict], minutes: float) -> str:
     """The SPEC 7 table, measured, with the published figures beside it."""
     lines = [
-        "| strategy | keeps | memory (bytes) | final FID ↓ | final PCK ↑ | forgetting FID ↓ "
-        "| forgetting PCK ↓ | wall time (s) "
+        "| strategy | seeds | keeps | memory (bytes) | final FID ↓ | final PCK ↑ "
+        "| forgetting FID ↓ | forgetting PCK ↓ | wall time (s) "
         f"| published FID / PCK \\| forgetting ({minutes:g} min, PATS) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, e in summary.items():
         pub = PUBLISHED.get(name)
@@ -64,7 +64,7 @@ def markdown_table(summary: dict[str, dict], minutes: float) -> str:
             else "—"
         )
         lines.append(
-            f"| {name} | {e['keeps']} | {e['mean']['memory_bytes']:,.0f} | "
+            f"| {name} | {len(e['seeds'])} | {e['keeps']} | {e['mean']['memory_bytes']:,.0f} | "
             f"{_pm(e, 'final_fid', '.1f')} | {_pm(e, 'final_pck', '.3f')} | "
             f"{_pm(e, 'forget_fid', '.1f')} | {_pm(e, 'forget_pck', '.3f')} | "
             f"{_pm(e, 'seconds', '.0f')} | {pub_txt} |"
