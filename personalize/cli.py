@@ -1086,6 +1086,13 @@ def benchmark(
             help="Comma-separated new speakers, in learning order.", rich_help_panel=_DATA
         ),
     ] = None,
+    holdout: Annotated[
+        float,
+        typer.Option(
+            help="Fraction of each subset kept out of training (0: train on all of it).",
+            rich_help_panel=_TRAIN,
+        ),
+    ] = 0.0,
     finished_only: Annotated[
         bool,
         typer.Option(
@@ -1110,6 +1117,7 @@ def benchmark(
         "data": str(data) if data is not None else None,
         "source": source,
         "targets": _names(targets, "--targets"),
+        "holdout": holdout,
     }
     chosen = _names(strategies_, "--strategies")
     if chosen is not None:

@@ -142,3 +142,16 @@ def test_finished_only_reports_the_finished_cells_and_trains_nothing(small_run, 
     assert _same(again["cells"], result["cells"])
     with pytest.raises(ConfigError, match="no finished cell"):
         run_benchmark(BenchmarkConfig(**{**SMALL, "seeds": [5]}), out, finished_only=True)
+
+
+def test_runs_saved_before_the_holdout_setting_resume_only_with_its_old_value(tmp_path):
+    import json as _json
+
+    config = BenchmarkConfig(**SMALL)
+    saved = config.model_dump(mode="json")
+    del saved["holdout"]  # the config.json of a run made before the setting existed
+    (tmp_path / "config.json").write_text(_json.dumps(saved))
+    with pytest.raises(ConfigError, match="another configuration"):
+        run_benchmark(config, tmp_path, finished_only=True)  # holdout 0 ≠ the old 0.2
+    with pytest.raises(ConfigError, match="no finished cell"):  # accepted, nothing finished yet
+        run_benchmark(BenchmarkConfig(**{**SMALL, "holdout": 0.2}), tmp_path, finished_only=True)

@@ -78,6 +78,10 @@ class BenchmarkConfig(BaseModel):
     """Source speaker (default: the corpus's source, or oliver on PATS)."""
     targets: list[str] | None = None
     """New speakers in order (default: the corpus's four targets, or the PATS order)."""
+    holdout: float = Field(0.0, ge=0.0, lt=1.0)
+    """Fraction of each subset that ``learn_speaker`` keeps out of training for its report
+    (0: train on the whole subset; the R matrices always use the speakers' test splits).
+    Runs made before this setting existed used 0.2."""
     strategy_settings: dict[str, dict] = Field(default_factory=dict)
     """Per-strategy settings, e.g. ``{"replay": {"capacity": 56}}``."""
 
@@ -219,7 +223,9 @@ def run_cell(
             agent.rollback(agent.history[-2]["version"])
         subset = train.subset(minutes=config.minutes, seed=seed)
         label = f"{strategy} seed {seed}: {name} ({i + 1}/{m})" if progress else False
-        report = agent.learn_speaker(name, subset, strategy=strategy, progress=label, **settings)
+        report = agent.learn_speaker(
+            name, subset, strategy=strategy, progress=label, holdout=config.holdout, **settings
+        )
         learned = [(n, t) for n, _, t in data.targets[: i + 1]]
         row, poses = _evaluate_all(agent, learned, m)
         np.savez_compressed(cell_dir / f"poses_exp{i}.npz", **poses)
@@ -278,7 +284,9 @@ def _report_finished(config: BenchmarkConfig, out: Path, report: bool) -> dict:
 
 def _shared(config: dict) -> dict:
     """The part of a run's configuration that every cell depends on."""
-    return {k: v for k, v in config.items() if k not in ("strategies", "seeds")}
+    shared = {k: v for k, v in config.items() if k not in ("strategies", "seeds")}
+    shared.setdefault("holdout", 0.2)  # saved before the setting existed: learn_speaker's default
+    return shared
 
 
 def run_benchmark(
