@@ -81,7 +81,7 @@ def test_diffgan_leaves_parameters_outside_the_trainable_set_bit_identical(tiny_
     assert torch.equal(gen.state_dict()["encoder.project.weight"], before["encoder.project.weight"])
 
 
-def test_cdiffgan_keeps_inputs_only_and_balances_batches(tiny_agent, tiny_corpus):
+def test_cdiffgan_keeps_inputs_only_and_balances_batches(tiny_agent, tiny_corpus, monkeypatch):
     import strategies.cdiffgan as cd
 
     for i in range(2):
@@ -112,12 +112,12 @@ def test_cdiffgan_keeps_inputs_only_and_balances_batches(tiny_agent, tiny_corpus
         finally:
             handle.remove()
 
-    cd.CDiffGAN.run_loop = spy_run_loop
-    try:
-        name, exp = _exp(tiny_corpus, 2)
-        tiny_agent.learn_speaker(name, exp, strategy="cdiffgan", **FAST)
-    finally:
-        cd.CDiffGAN.run_loop = original
+    # monkeypatch deletes the class attribute afterwards: assigning ``original`` back would
+    # leave CDiffGAN with its own run_loop, hiding later patches of Strategy.run_loop.
+    monkeypatch.setattr(cd.CDiffGAN, "run_loop", spy_run_loop)
+    name, exp = _exp(tiny_corpus, 2)
+    tiny_agent.learn_speaker(name, exp, strategy="cdiffgan", **FAST)
+    monkeypatch.undo()
     new_row = tiny_agent.registry.get(name).row
     assert seen_batches
     for batch in seen_batches:

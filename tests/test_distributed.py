@@ -117,6 +117,12 @@ def _weights(folder: Path) -> dict[str, torch.Tensor]:
     return load_file(str(folder / "model.safetensors"))
 
 
+def _mean_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
+    assert a.keys() == b.keys()
+    total = sum(float((a[k].double() - b[k].double()).abs().sum()) for k in a)
+    return total / sum(a[k].numel() for k in a)
+
+
 def _max_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
     assert a.keys() == b.keys()
     return max(float((a[k].double() - b[k].double()).abs().max()) for k in a)
@@ -171,8 +177,11 @@ def test_saved_model_matches_one_process(ddp_model: Path, tmp_path: Path):
     diff = _max_diff(ddp_w, one_w)
     assert diff < TOLERANCE, f"DDP and single-process weights differ by {diff:.3g}"
     # The weights did train: the comparison is not between two copies of the initialization.
+    # (Mean, not max: Adam turns float noise in near-zero gradients into steps of up to lr, so
+    # a few parameters can differ between DDP and one process by as much as they moved.)
     init = _weights(_single(tmp_path / "init", "--iterations", "0", "--seed", "0"))
-    assert _max_diff(ddp_w, init) > 100 * diff
+    moved, noise = _mean_diff(ddp_w, init), _mean_diff(ddp_w, one_w)
+    assert moved > 10 * noise, (moved, noise)
     other = _single(tmp_path / "seed1", *END_TO_END, "--seed", "1")
     assert _max_diff(_weights(other), one_w) > 100 * TOLERANCE
 
