@@ -116,6 +116,10 @@ def _root(
         torch.set_num_threads(threads)
 
 
+AgentDir = Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")]
+"""The AGENT_DIR argument every agent command takes."""
+
+
 # ----------------------------------------------------------------------------------- helpers
 
 
@@ -574,7 +578,7 @@ def pretrain(
 
 @app.command("add-speaker")
 def add_speaker(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     name: Annotated[str, typer.Argument(metavar="NAME", help="The new speaker's name.")],
     data: Annotated[
         Path,
@@ -692,7 +696,7 @@ def add_speaker(
 
 @app.command("add-speakers")
 def add_speakers(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     data: Annotated[
         Path,
         typer.Option(
@@ -750,13 +754,14 @@ def add_speakers(
     from personalize import packs as _packs
     from personalize.data.speaker_dir import list_speakers
 
-    _check_agent_dir(agent_dir)
     if minutes < 0 or not math.isfinite(minutes):
         raise ConfigError(f"--minutes must be 0 (all data) or positive, got {minutes}")
     if not data.is_dir():
         raise DataError(f"data folder {str(data)!r} does not exist")
+    from personalize.storage import read_manifest
+
     names = _names(speakers_, "--speakers") or list_speakers(data)
-    known = _load(agent_dir).registry.names()
+    known = read_manifest(agent_dir).current.registry.names()  # no weights loaded
     taken = [n for n in names if n in known]
     if taken:
         raise ConfigError(f"the agent already knows {', '.join(taken)}; nothing was learned")
@@ -779,7 +784,7 @@ def add_speakers(
 
 @app.command("export-speaker")
 def export_speaker(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     name: Annotated[str, typer.Argument(metavar="NAME", help="An adapter speaker.")],
     pack: Annotated[
         Path, typer.Argument(metavar="PACK", help="The .safetensors pack file to write.")
@@ -793,7 +798,7 @@ def export_speaker(
 
 @app.command("import-speaker")
 def import_speaker(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     packs_: Annotated[
         list[Path], typer.Argument(metavar="PACK...", help="Pack files made for this base.")
     ],
@@ -824,7 +829,7 @@ def import_speaker(
 
 @app.command()
 def speakers(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     as_json: Annotated[bool, typer.Option("--json", help="Print the registry as JSON.")] = False,
 ) -> None:
     """List the speakers an agent knows, in learning order."""
@@ -858,7 +863,7 @@ def speakers(
 
 @app.command()
 def generate(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     speaker: Annotated[str, typer.Option(help="A speaker the agent knows.")],
     audio: Annotated[Path, typer.Option(help="Speech audio file (.wav, .flac, .mp3, .ogg).")],
     out_file: Annotated[
@@ -959,7 +964,7 @@ def render(
 
 @app.command()
 def evaluate(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     data: Annotated[
         Path,
         typer.Option(
@@ -1190,7 +1195,7 @@ def list_strategies(
 
 @app.command()
 def forget(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     name: Annotated[str, typer.Argument(metavar="NAME", help="The speaker to remove.")],
     wait: Annotated[
         float,
@@ -1215,7 +1220,7 @@ def forget(
 
 @app.command()
 def history(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     as_json: Annotated[bool, typer.Option("--json", help="Print the versions as JSON.")] = False,
 ) -> None:
     """List the agent's versions: number, time, action and speakers."""
@@ -1238,7 +1243,7 @@ def history(
 
 @app.command()
 def rollback(
-    agent_dir: Annotated[Path, typer.Argument(metavar="AGENT_DIR", help="The agent directory.")],
+    agent_dir: AgentDir,
     version: Annotated[
         int, typer.Argument(metavar="VERSION", help="The version to make current again.")
     ],
