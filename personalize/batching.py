@@ -30,6 +30,8 @@ class Batch:
         real: ``(B,)`` bool, True where ``target`` is real data of the speaker being learned;
             the discriminator and ``L_adv`` see only these rows.
         text: ``(B, T, D)`` text features or None.
+        audio_features: ``(B, hidden, T)`` the frozen audio encoder's output for ``audio``,
+            when the bank cached it (:meth:`WindowBank.cache_audio_features`), else None.
     """
 
     audio: torch.Tensor
@@ -38,6 +40,7 @@ class Batch:
     modes: torch.Tensor | None
     real: torch.Tensor
     text: torch.Tensor | None = None
+    audio_features: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.audio)
@@ -55,6 +58,7 @@ class Batch:
             modes=pick(self.modes),
             real=self.real[rows],
             text=pick(self.text),
+            audio_features=pick(self.audio_features),
         )
 
     def shard(self, rank: int, world: int) -> Batch:
@@ -84,6 +88,7 @@ def merge_batches(parts: list[Batch]) -> Batch:
         modes=cat("modes"),
         real=cat("real"),
         text=cat("text"),
+        audio_features=cat("audio_features"),
     )
 
 
@@ -119,6 +124,7 @@ class WindowBank:
         )
         self.target: torch.Tensor | None = None
         self.modes: torch.Tensor | None = None
+        self.audio_features: torch.Tensor | None = None
         if keep_poses:
             z = stats.encode(windows.poses)
             self.target = torch.from_numpy(z).to(device)
@@ -127,6 +133,25 @@ class WindowBank:
 
     def __len__(self) -> int:
         return len(self.audio)
+
+    @torch.no_grad()
+    def cache_audio_features(self, generator, chunk: int = 64) -> None:
+        """Compute the audio encoder's features of every window once.
+
+        Exact only while the encoder does not train: the training loop refuses batches that
+        carry them when encoder parameters are trainable. The encoder is per-window
+        (GroupNorm, no dropout), so its train and eval outputs agree.
+        """
+        parts = [
+            generator.encode_audio(self.audio[i : i + chunk]) for i in range(0, len(self), chunk)
+        ]
+        self.audio_features = torch.cat(parts) if parts else None
+
+    def set_targets(self, target: torch.Tensor, modes: torch.Tensor | None = None) -> None:
+        """Give an input-only bank its targets (e.g. pseudo poses of a frozen generator)."""
+        if len(target) != len(self):
+            raise ValueError(f"{len(target)} targets for a bank of {len(self)} windows")
+        self.target, self.modes = target, modes
 
     def take(self, index: torch.Tensor) -> Batch:
         """The windows at ``index`` as a batch."""
@@ -139,6 +164,7 @@ class WindowBank:
             modes=None if self.modes is None else self.modes[index],
             real=torch.full((n,), self.real, dtype=torch.bool, device=self.audio.device),
             text=None if self.text is None else self.text[index],
+            audio_features=None if self.audio_features is None else self.audio_features[index],
         )
 
     def sample(self, n: int, generator: torch.Generator) -> Batch:

@@ -264,6 +264,8 @@ class GanLoop:
             raise ConfigError("nothing to train: the trainable parameter set is empty")
         self.g_params = params
         self._frozen = [p for p in self.generator.parameters() if all(p is not q for q in params)]
+        trained = {id(p) for p in params}
+        self._encoder_trains = any(id(p) in trained for p in model.generator.encoder.parameters())
         self.train_critics = train_critics
         self.g_opt = torch.optim.Adam(params, lr=config.lr, betas=config.betas)
         self.d_opt = torch.optim.Adam(self.critics.parameters(), lr=config.lr, betas=config.betas)
@@ -320,8 +322,16 @@ class GanLoop:
     ) -> GeneratorOutput:
         """Run the generator on a batch, keeping decoder activations."""
         module = module or self.generator
+        extra = {}
+        if batch.audio_features is not None:
+            if self._encoder_trains:
+                raise ConfigError(
+                    "the batch carries cached audio features but the audio encoder is being "
+                    "trained; cache them only for strategies that freeze the encoder"
+                )
+            extra["audio_features"] = batch.audio_features
         poses, logits, acts = module(
-            batch.audio, batch.speaker, batch.text, noise, with_activations=True
+            batch.audio, batch.speaker, batch.text, noise, with_activations=True, **extra
         )
         return GeneratorOutput(poses, logits, acts, noise)
 

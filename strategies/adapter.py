@@ -64,6 +64,8 @@ class Adapter(Strategy):
             (ctx.model.discriminator.state_dict(), ctx.model.style_encoder.state_dict())
         )
         bank = ctx.new_bank()
+        if not any(b == "encoder" or b.startswith("encoder.") for b in self.config.blocks):
+            bank.cache_audio_features(base)  # the shared encoder is frozen and not adapted
         try:
             loop = self.run_loop(
                 ctx,

@@ -194,6 +194,21 @@ class Strategy:
                 p.requires_grad_(flag)
         return loop
 
+    def cache_encoder_features(self, ctx: LearningContext, *banks: WindowBank) -> bool:
+        """Precompute the audio encoder's features of ``banks`` if this strategy freezes it.
+
+        An optimization, not part of any definition: with the encoder frozen its output for a
+        window never changes, so computing it once per window gives the loop the same values
+        (to float rounding) without an encoder pass per step, which is a third to a half of a
+        step's cost on CPU. Returns whether the features were cached.
+        """
+        encoder = {id(p) for p in ctx.model.generator.encoder.parameters()}
+        if any(id(p) in encoder for p in self.trainable(ctx.model)):
+            return False
+        for bank in banks:
+            bank.cache_audio_features(ctx.model.generator)
+        return True
+
     def new_memory(self, ctx: LearningContext) -> dict[str, SpeakerMemory]:
         """Keep what ``keeps`` allows of the new speaker, and everything already kept."""
         memory = dict(ctx.memory)

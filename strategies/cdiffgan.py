@@ -18,6 +18,10 @@ Notes on the implementation:
   get from it. With the L1 reconstruction loss, L_rec on a remembered row equals L_ccf, so the
   two terms (both in the definition) give remembered rows twice the weight of L_ccf alone.
 - Old speakers' windows are drawn uniformly from all remembered windows.
+- Pseudo poses are computed once per remembered window when learning starts (G_{j-1} is frozen
+  and deterministic, so they are the values a per-draw computation gives), and the frozen audio
+  encoder's features of every window are computed once too. Neither changes what is learned;
+  both remove per-step forward passes (``docs/performance.md``).
 """
 
 from __future__ import annotations
@@ -61,36 +65,51 @@ class CrossmodalAlignment(LoopPlugin):
 
 
 class Reminiscences:
-    """Old speakers' input windows, relabelled by the frozen previous generator on demand."""
+    """Old speakers' input windows, relabelled once by the frozen previous generator.
 
-    def __init__(self, ctx: LearningContext):
+    G_{j-1} is frozen and generates deterministically, so each remembered window's pseudo
+    target is computed once when learning starts rather than every time it is drawn (the same
+    values to float rounding). The targets live only for this learning run; the agent keeps
+    the inputs alone.
+    """
+
+    def __init__(self, ctx: LearningContext, chunk: int = 64):
         self.previous = ctx.previous
-        self.centers = ctx.model.mode_centers.cpu().numpy()
+        centers = ctx.model.mode_centers.cpu().numpy()
         self.banks = [
             WindowBank(m.windows(), ctx.stats, m.row, keep_poses=False, real=False,
                        device=ctx.device)
             for m in ctx.memory.values()
             if "audio" in m.tensors and m.row in ctx.old_rows
         ]  # fmt: skip
+        for bank in self.banks:
+            self._relabel(bank, centers, chunk)
         sizes = torch.tensor([len(b) for b in self.banks], dtype=torch.float64)
         self.weights = sizes / sizes.sum() if self.banks else sizes
+
+    @torch.no_grad()
+    def _relabel(self, bank: WindowBank, centers, chunk: int) -> None:
+        """Pseudo targets G_{j-1}(X_old, e) (zero noise) and their mode labels."""
+        every = bank.all()
+        pseudo = torch.cat([
+            self.previous.generator(part.audio, part.speaker, part.text)[0]
+            for part in (every.select(slice(i, i + chunk)) for i in range(0, len(every), chunk))
+        ])  # fmt: skip
+        modes = torch.from_numpy(assign_modes(pseudo.cpu().numpy(), centers))
+        bank.set_targets(pseudo, modes.to(pseudo.device))
 
     def __len__(self) -> int:
         return len(self.banks)
 
-    @torch.no_grad()
     def sample(self, n: int, generator: torch.Generator) -> Batch:
-        """``n`` remembered windows with pseudo targets G_{j-1}(X_old, e)."""
+        """``n`` remembered windows with their pseudo targets G_{j-1}(X_old, e)."""
         which = torch.multinomial(self.weights, n, True, generator=generator)
         parts = [
             bank.sample(int((which == i).sum()), generator)
             for i, bank in enumerate(self.banks)
             if int((which == i).sum())
         ]
-        batch = merge_batches(parts)
-        pseudo, _ = self.previous.generator(batch.audio, batch.speaker, batch.text)
-        modes = torch.from_numpy(assign_modes(pseudo.cpu().numpy(), self.centers))
-        return batch.with_target(pseudo, modes.to(pseudo.device))
+        return merge_batches(parts)
 
 
 @register
@@ -104,6 +123,7 @@ class CDiffGAN(DiffGAN):
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         bank = ctx.new_bank()
         memories = Reminiscences(ctx)
+        self.cache_encoder_features(ctx, bank, *memories.banks)  # frozen by default
         j = len(memories) + 1
         batch_size = self.config.batch_size
         n_new = batch_size // j if len(memories) else batch_size

@@ -181,6 +181,7 @@ class DiffGAN(Strategy):
 
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         bank = ctx.new_bank()
+        self.cache_encoder_features(ctx, bank)  # the encoder is frozen by default
         loop = self.run_loop(
             ctx,
             lambda loop: bank.sample(self.config.batch_size, loop.sampler),

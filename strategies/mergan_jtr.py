@@ -15,8 +15,10 @@ G_{j-1} replays them. For speaker j:
   speakers, the rest pseudo pairs (C-DiffGAN's rule); ``new_fraction`` overrides the share.
 
 All generator parameters are trained (old speakers' style rows included). Nothing of old
-speakers is stored. Departure: the pseudo inputs are the new speaker's own audio, as the SPEC
-defines (MeRGAN samples fresh noise and class labels; here the condition is speech).
+speakers is stored. The pseudo pairs' targets are computed once per (window, old speaker) when
+learning starts (:class:`PseudoPairs`; G_{j-1} is frozen, so the values are the same).
+Departure: the pseudo inputs are the new speaker's own audio, as the SPEC defines (MeRGAN
+samples fresh noise and class labels; here the condition is speech).
 """
 
 from __future__ import annotations
@@ -72,6 +74,47 @@ def pseudo_batch(
     )
 
 
+class PseudoPairs:
+    """G_{j-1}(X, e) for every new-speaker window X and old speaker row e, computed once.
+
+    G_{j-1} is frozen and deterministic, so a pseudo pair's target depends only on (X, e):
+    computing the table when learning starts gives the values a per-draw computation gives
+    (to float rounding) with one forward pass per pair instead of one per draw. Draws use the
+    sampler exactly as drawing inputs then :func:`random_rows` would.
+    """
+
+    def __init__(
+        self,
+        previous: GestureModel,
+        bank: WindowBank,
+        old_rows: list[int],
+        centers: np.ndarray | None,
+        chunk: int = 64,
+    ):
+        self.bank = bank
+        self.table = torch.tensor(old_rows, dtype=torch.long)
+        every = bank.all()
+        self.pairs: list[Batch] = []
+        for row in old_rows:
+            parts = []
+            for start in range(0, len(every), chunk):
+                inputs = every.select(slice(start, start + chunk))
+                rows = torch.full((len(inputs),), row, dtype=torch.long)
+                parts.append(pseudo_batch(previous, inputs, rows, centers))
+            self.pairs.append(merge_batches(parts))
+
+    def sample(self, n: int, generator: torch.Generator) -> Batch:
+        """``n`` pseudo pairs: random new-speaker windows, each with a random old speaker."""
+        index = torch.randint(len(self.bank), (n,), generator=generator)
+        which = torch.randint(len(self.table), (n,), generator=generator)
+        parts = [
+            self.pairs[k].select(index[which == k].to(self.pairs[k].audio.device))
+            for k in range(len(self.table))
+            if bool((which == k).any())
+        ]
+        return merge_batches(parts)
+
+
 def random_rows(old_rows: list[int], n: int, generator: torch.Generator) -> torch.Tensor:
     """``n`` speaker rows drawn uniformly from ``old_rows`` (seeded)."""
     table = torch.tensor(old_rows, dtype=torch.long)
@@ -94,14 +137,13 @@ class MerganJTR(Strategy):
             share = 1 / (1 + len(ctx.old_rows))
         n_new = size if not ctx.old_rows else min(size, max(1, int(size * share)))
         centers = ctx.model.mode_centers.cpu().numpy()
+        pairs = PseudoPairs(ctx.previous, bank, ctx.old_rows, centers) if n_new < size else None
 
         def draw(loop: GanLoop) -> Batch:
             real = bank.sample(n_new, loop.sampler)
-            if n_new == size:
+            if pairs is None:
                 return real
-            inputs = bank.sample(size - n_new, loop.sampler)
-            rows = random_rows(ctx.old_rows, size - n_new, loop.sampler)
-            return merge_batches([real, pseudo_batch(ctx.previous, inputs, rows, centers)])
+            return merge_batches([real, pairs.sample(size - n_new, loop.sampler)])
 
         return draw
 

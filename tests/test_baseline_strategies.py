@@ -191,34 +191,38 @@ def test_replay_agent_memory_is_bounded_and_mixed_into_batches(
 
 
 def test_mergan_jtr_pseudo_samples_come_from_frozen_previous(tiny_agent, tiny_corpus, monkeypatch):
-    calls = []
-    pseudo = jtr_module.pseudo_batch
+    from personalize.training import LoopPlugin
 
-    def recording(previous, inputs, rows, centers):
-        out = pseudo(previous, inputs, rows, centers)
-        calls.append((previous, inputs, rows, out))
-        return out
+    class Batches(LoopPlugin):
+        def __init__(self):
+            self.seen = []
 
-    monkeypatch.setattr(jtr_module, "pseudo_batch", recording)
+        def after_iteration(self, loop):
+            self.seen.append(loop.batch)
+
+    spy = Batches()
     contexts = _capture_learn(monkeypatch, jtr_module.MerganJTR)
     before = _state(tiny_agent.model)
     target = tiny_corpus.targets[0]
     tiny_agent.learn_speaker(target.name, target.train, strategy="mergan-jtr", holdout=0,
-                             **SMALL)  # fmt: skip
+                             plugins=[spy], **SMALL)  # fmt: skip
 
     (ctx,) = contexts
-    assert len(calls) == SMALL["iterations"]
-    previous_state = _state(ctx.previous)
-    assert _equal(previous_state, before), "the previous generator must stay frozen"
+    assert len(spy.seen) == SMALL["iterations"]
+    assert _equal(_state(ctx.previous), before), "the previous generator must stay frozen"
     assert not _equal(_state(ctx.model.generator), _state(ctx.previous.generator))
-    for previous, inputs, rows, out in calls:
-        assert previous is ctx.previous
-        assert set(rows.tolist()) <= set(ctx.old_rows)
+    new_audio = torch.from_numpy(ctx.experience.windows().audio)
+    n_new = SMALL["batch_size"] // (1 + len(ctx.old_rows))
+    for batch in spy.seen:
+        pseudo = batch.select(batch.speaker != ctx.row)
+        assert len(pseudo) == SMALL["batch_size"] - n_new
+        assert set(pseudo.speaker.tolist()) <= set(ctx.old_rows)
+        assert pseudo.real.all()  # D and G treat pseudo pairs as real data
         with torch.no_grad():
-            expected = ctx.previous.generator(inputs.audio, rows, inputs.text)[0]
-        assert torch.equal(out.target, expected)
-        assert out.real.all() and torch.equal(out.speaker, rows)
-        assert torch.equal(out.audio, inputs.audio)  # the new speaker's inputs
+            expected = ctx.previous.generator(pseudo.audio, pseudo.speaker, pseudo.text)[0]
+        torch.testing.assert_close(pseudo.target, expected, rtol=1e-4, atol=1e-5)
+        for audio in pseudo.audio:  # the new speaker's inputs
+            assert bool((new_audio == audio).flatten(1).all(1).any())
 
 
 # -- mergan-ra -----------------------------------------------------------------------------

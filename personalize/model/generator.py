@@ -129,6 +129,15 @@ class Generator(nn.Module):
         self.register_buffer("audio_std", torch.ones(config.n_mels))
 
     # -- the stages, exposed so strategies can work on intermediate activations ------------
+    def encode_audio(self, audio: torch.Tensor, frames: int | None = None) -> torch.Tensor:
+        """The audio encoder's ``(B, hidden, frames)`` features: a function of the audio alone.
+
+        A strategy that freezes the encoder may compute them once per training window and
+        pass them back as ``audio_features`` (``WindowBank.cache_audio_features``).
+        """
+        frames = frames or self.config.window
+        return self.encoder((audio - self.audio_mean) / self.audio_std, frames)
+
     def encode(
         self,
         audio: torch.Tensor,
@@ -136,10 +145,23 @@ class Generator(nn.Module):
         text: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
         frames: int | None = None,
+        audio_features: torch.Tensor | None = None,
     ) -> Context:
-        """Run encoder, style, U-Net and cluster classifier: everything before the decoder."""
+        """Run encoder, style, U-Net and cluster classifier: everything before the decoder.
+
+        ``audio_features``, when given, are :meth:`encode_audio`'s output for ``audio`` and
+        replace the encoder pass.
+        """
         frames = frames or self.config.window
-        x = self.encoder((audio - self.audio_mean) / self.audio_std, frames)
+        if audio_features is None:
+            x = self.encode_audio(audio, frames)
+        elif audio_features.shape[0] != audio.shape[0] or audio_features.shape[-1] != frames:
+            raise ValueError(
+                f"audio_features of shape {tuple(audio_features.shape)} do not match "
+                f"{audio.shape[0]} windows of {frames} frames"
+            )
+        else:
+            x = audio_features
         if self.text_proj is not None:
             if text is None:
                 raise ValueError("this model was built with text features; pass text=")
@@ -180,6 +202,7 @@ class Generator(nn.Module):
         noise: torch.Tensor | None = None,
         frames: int | None = None,
         with_activations: bool = False,
+        audio_features: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
         """Generate poses.
 
@@ -193,12 +216,14 @@ class Generator(nn.Module):
             with_activations: also return the list of decoder activations (the input of
                 ``decoder.0`` first, then the output of every block) for strategies that
                 work on them.
+            audio_features: precomputed :meth:`encode_audio` output for ``audio`` (skips the
+                audio encoder; only valid while the encoder does not change).
 
         Returns:
             ``(B, T, pose_dim)`` z-normalized poses and ``(B, M, T)`` mode logits
             (and the activations).
         """
-        ctx = self.encode(audio, speaker, text, noise, frames)
+        ctx = self.encode(audio, speaker, text, noise, frames, audio_features)
         z = self.decoder_input(ctx)
         activations = [z]
         for block in self.decoder:
