@@ -11,7 +11,6 @@ bench/common.py) and 2-minute experiences, on the CPU.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
 from pathlib import Path
@@ -45,11 +44,10 @@ def curve(args) -> None:
 def cost(args) -> None:
     import strategies
 
-    source = default_source()
     corpus = synthetic.make_corpus(seed=0)
     names = args.strategies.split(",") if args.strategies else sorted(strategies.available())
     for name in names:
-        agent = copy.deepcopy(source)
+        agent = default_source()  # a private on-disk copy per strategy: commits never collide
         rows = []
         for target in corpus.targets[:2]:
             exp = target.train.subset(minutes=2, seed=0)

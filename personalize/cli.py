@@ -1106,6 +1106,14 @@ def benchmark(
             rich_help_panel=_OUT,
         ),
     ] = False,
+    workers: Annotated[
+        int,
+        typer.Option(
+            help="Cells run at once, in separate processes sharing the CPU threads.",
+            min=1,
+            rich_help_panel=_TRAIN,
+        ),
+    ] = 1,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the summary as JSON.", rich_help_panel=_OUT)
     ] = False,
@@ -1138,6 +1146,7 @@ def benchmark(
         out_dir,
         progress=bool(_bar("benchmark", not as_json)) and not finished_only,
         finished_only=finished_only,
+        workers=workers,
     )
     summary = summarize(result)
     if as_json:

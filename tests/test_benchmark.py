@@ -155,3 +155,20 @@ def test_runs_saved_before_the_holdout_setting_resume_only_with_its_old_value(tm
         run_benchmark(config, tmp_path, finished_only=True)  # holdout 0 ≠ the old 0.2
     with pytest.raises(ConfigError, match="no finished cell"):  # accepted, nothing finished yet
         run_benchmark(BenchmarkConfig(**{**SMALL, "holdout": 0.2}), tmp_path, finished_only=True)
+
+
+def test_cells_run_in_parallel_workers_give_the_same_records(small_run, tmp_path):
+    import shutil
+
+    out, result = small_run
+    shutil.copytree(out / "source", tmp_path / "source")  # the same source model, not retrained
+    (tmp_path / "config.json").write_text((out / "config.json").read_text())
+    again = run_benchmark(BenchmarkConfig(**SMALL), tmp_path, report=False, workers=2)
+    assert [(c["strategy"], c["seed"]) for c in again["cells"]] == [
+        (c["strategy"], c["seed"]) for c in result["cells"]
+    ]
+    for mine, theirs in zip(again["cells"], result["cells"], strict=True):
+        for key in ("pck", "l1"):
+            # Workers get their share of the threads, so float rounding differs and a few
+            # keypoints near PCK's threshold may flip (measured: 0.0017 at most).
+            np.testing.assert_allclose(mine["R"][key], theirs["R"][key], rtol=1e-2, atol=1e-2)

@@ -19,6 +19,7 @@ experience (the cell's agent directory commits every experience atomically).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -289,6 +290,46 @@ def _shared(config: dict) -> dict:
     return shared
 
 
+_WORKER: dict = {}
+"""Per worker process: the benchmark's config and data, loaded once by ``_init_worker``."""
+
+
+def _init_worker(config_json: str, threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+    config = BenchmarkConfig.model_validate_json(config_json)
+    _WORKER.update(config=config, data=load_benchmark_data(config))
+
+
+def _cell_job(strategy: str, seed: int, out: str) -> dict:
+    return run_cell(_WORKER["config"], _WORKER["data"], strategy, seed, Path(out))
+
+
+def _run_cells_in_parallel(
+    config: BenchmarkConfig, keys: list[tuple[str, int]], out: Path, workers: int, progress: bool
+) -> dict[tuple[str, int], dict]:
+    """Run cells in ``workers`` processes, each with an equal share of the CPU threads."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    done: dict[tuple[str, int], dict] = {}
+    with ProcessPoolExecutor(
+        workers,
+        mp_context=mp.get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(config.model_dump_json(), threads),
+    ) as pool:
+        futures = {pool.submit(_cell_job, s, seed, str(out)): (s, seed) for s, seed in keys}
+        for future in as_completed(futures):
+            key = futures[future]
+            done[key] = future.result()
+            if progress:
+                print(f"finished {key[0]} seed {key[1]} ({len(done)}/{len(keys)})", flush=True)
+    return done
+
+
 def run_benchmark(
     config: BenchmarkConfig | None = None,
     out: str | Path = "benchmark-out",
@@ -296,11 +337,14 @@ def run_benchmark(
     progress: bool = False,
     report: bool = True,
     finished_only: bool = False,
+    workers: int = 1,
 ) -> dict:
     """Run every (strategy, seed) cell, resuming finished ones, and write the report.
 
     With ``finished_only``, nothing is trained: the report covers the cells that are already
-    finished (e.g. while other processes are still running the remaining seeds).
+    finished (e.g. while other processes are still running the remaining seeds). With
+    ``workers`` > 1, cells run in that many processes at once, each with an equal share of the
+    CPU threads (cells are independent, so the results are those of one process).
 
     Raises:
         ConfigError: if ``out`` holds a run with a different configuration, or a strategy is
@@ -332,11 +376,11 @@ def run_benchmark(
     start = time.perf_counter()
     _source_agent(config, data, out, progress)
     # Seed-major, so that an interrupted run has whole seeds of every strategy to report.
-    by_cell = {
-        (strategy, seed): run_cell(config, data, strategy, seed, out, progress)
-        for seed in config.seeds
-        for strategy in config.strategies
-    }
+    keys = [(strategy, seed) for seed in config.seeds for strategy in config.strategies]
+    if workers > 1:
+        by_cell = _run_cells_in_parallel(config, keys, out, workers, progress)
+    else:
+        by_cell = {(s, seed): run_cell(config, data, s, seed, out, progress) for s, seed in keys}
     cells = [by_cell[s, seed] for s in config.strategies for seed in config.seeds]
     result = {"config": current, "cells": cells, "seconds": time.perf_counter() - start}
     if report:
