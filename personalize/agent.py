@@ -149,6 +149,19 @@ def _loss_summary(history: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([h[k] for h in tail if k in h])) for k in sorted(keys)}
 
 
+def source_inputs_memory(experience: Experience, row: int, minutes: float, seed: int):
+    """What ``Agent.pretrain(keep_inputs_minutes=...)`` keeps of a source speaker: whole 64-frame
+    input windows (audio, and text when present) of a seeded subset, never poses."""
+    from personalize.data.experience import WINDOW
+    from strategies.base import SpeakerMemory
+
+    windows = experience.subset(minutes=minutes, seed=seed).windows(hop=WINDOW)
+    tensors = {"audio": windows.audio}
+    if windows.text is not None:
+        tensors["text"] = windows.text
+    return SpeakerMemory(experience.speaker, row, "inputs", tensors)
+
+
 class Agent:
     """A personalized co-speech gesture generator.
 
@@ -191,6 +204,7 @@ class Agent:
         device: str | torch.device | None = None,
         progress: bool | str = False,
         license: str = "",
+        keep_inputs_minutes: float = 0.0,
         **settings,
     ) -> Agent:
         """Pretrain a source model on one or more high-resource speakers.
@@ -204,8 +218,15 @@ class Agent:
             device: default CUDA when present, else CPU.
             progress: show a progress bar.
             license: license/consent note recorded for the source speakers.
+            keep_inputs_minutes: keep this many minutes of each source speaker's *input*
+                windows (audio/text features, never poses) as its memory, so that
+                ``cdiffgan`` rehearses the source speakers too. The default 0 keeps nothing,
+                as the published protocol (which scores only the new speakers) assumes;
+                without it ``cdiffgan`` forgets the source speakers (docs/results.md).
             **settings: ``batch_size``, ``lr`` or model-config overrides.
         """
+        if keep_inputs_minutes < 0:
+            raise ConfigError(f"keep_inputs_minutes must be >= 0, got {keep_inputs_minutes}")
         from personalize.training import pretrain
 
         result = pretrain(
@@ -213,8 +234,15 @@ class Agent:
             device=device, progress=progress, **settings,
         )  # fmt: skip
         experiences = [train] if isinstance(train, Experience) else list(train)
+        memory = {}
+        if keep_inputs_minutes > 0:
+            memory = {
+                exp.speaker: source_inputs_memory(exp, row, keep_inputs_minutes, seed)
+                for row, exp in enumerate(experiences)
+            }
         registry = Registry()
         for row, exp in enumerate(experiences):
+            kept = memory.get(exp.speaker)
             registry.add(
                 SpeakerRecord(
                     name=validate_speaker_name(exp.speaker),
@@ -229,9 +257,11 @@ class Agent:
                     metrics=result.validation,
                     data_source=exp.source,
                     license=license,
+                    memory_kind=kept.kind if kept else "nothing",
+                    memory_bytes=kept.nbytes if kept else 0,
                 )
             )
-        agent = cls(result.model, result.stats, registry, action="pretrain")
+        agent = cls(result.model, result.stats, registry, memory=memory, action="pretrain")
         agent.pretrain_result = result
         return agent
 

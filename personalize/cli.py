@@ -511,6 +511,15 @@ def pretrain(
             help="License / consent note recorded for the source speakers.", rich_help_panel=_DATA
         ),
     ] = "",
+    keep_inputs_minutes: Annotated[
+        float,
+        typer.Option(
+            help="Minutes of each source speaker's audio features to keep (never poses), so "
+            "that cdiffgan rehearses the source speakers too (0: keep nothing).",
+            min=0.0,
+            rich_help_panel=_TRAIN,
+        ),
+    ] = 0.0,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the result as JSON.", rich_help_panel=_OUT)
     ] = False,
@@ -543,6 +552,7 @@ def pretrain(
         device=device,
         progress=_bar(f"pretraining on {', '.join(speaker)}", not as_json),
         license=license,
+        keep_inputs_minutes=keep_inputs_minutes,
     )
     agent.save(agent_dir)
     result = agent.pretrain_result

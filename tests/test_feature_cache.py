@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import pytest
 import torch
 
@@ -104,3 +105,32 @@ def test_cdiffgan_reminiscences_carry_pseudo_targets_and_cached_features(tiny_ag
             features = previous.generator.encode_audio(old.audio)
         torch.testing.assert_close(old.target, expected, rtol=1e-4, atol=1e-5)
         torch.testing.assert_close(old.audio_features, features, rtol=1e-4, atol=1e-5)
+
+
+def test_source_inputs_kept_at_pretraining_are_rehearsed_by_cdiffgan(tiny_corpus, tmp_path):
+    from personalize import Agent
+
+    source = tiny_corpus.source
+    agent = Agent.pretrain(source.train, iterations=4, seed=0, device="cpu",
+                           keep_inputs_minutes=1.0)  # fmt: skip
+    kept = agent.memory[source.name]
+    assert kept.kind == "inputs" and set(kept.tensors) == {"audio"}  # never poses
+    assert len(kept.tensors["audio"]) == int(60 * 15 // 64)
+    assert agent.registry.get(source.name).memory_bytes == kept.nbytes
+    agent.save(tmp_path / "agent")
+    agent = Agent.load(tmp_path / "agent", device="cpu")
+    np.testing.assert_array_equal(agent.memory[source.name].tensors["audio"], kept.tensors["audio"])
+    spy = _Batches()
+    target = tiny_corpus.targets[0]
+    agent.learn_speaker(target.name, target.train.subset(minutes=1, seed=0), strategy="cdiffgan",
+                        holdout=0, plugins=[spy], **FAST)  # fmt: skip
+    for batch in spy.seen:
+        assert int((batch.speaker == 0).sum()) == FAST["batch_size"] // 2  # j = 2
+        assert not bool(batch.real[batch.speaker == 0].any())
+    assert source.name in agent.memory  # still kept after learning
+
+
+def test_source_inputs_are_not_kept_by_default(tiny_agent):
+    assert tiny_agent.memory == {}
+    with pytest.raises(ConfigError, match="keep_inputs_minutes"):
+        type(tiny_agent).pretrain([], keep_inputs_minutes=-1)
