@@ -12,8 +12,8 @@ C-DiffGAN learns speaker j after speakers 1..j-1 without keeping any of their po
 
 Notes on the implementation:
 - j counts the speakers with reminiscences plus the new one; old speakers learned by a
-  strategy that kept no inputs (or the source speaker, whose data the agent does not keep) have
-  no reminiscences and are not rehearsed.
+  strategy that kept no inputs (and source speakers, unless the agent was pretrained with
+  ``keep_inputs_minutes``) have no reminiscences and are not rehearsed.
 - Pseudo poses come from G_{j-1} with zero noise, its deterministic output — the poses users
   get from it. With the L1 reconstruction loss, L_rec on a remembered row equals L_ccf, so the
   two terms (both in the definition) give remembered rows twice the weight of L_ccf alone.
