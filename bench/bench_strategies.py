@@ -3,6 +3,7 @@
     python bench/bench_strategies.py curve      # cdiffgan held-out PCK/FID at checkpoints up to
                                                 # the published 4000-iteration schedule
     python bench/bench_strategies.py cost       # time and memory per speaker of every strategy
+    python bench/bench_strategies.py profile    # cProfile of learning the second speaker
 
 Both use the default synthetic corpus (seed 0), the default cpu source model (cached by
 bench/common.py) and 2-minute experiences, on the CPU.
@@ -60,6 +61,27 @@ def cost(args) -> None:
         print(json.dumps({"strategy": name, "steps": rows}), flush=True)
 
 
+def profile(args) -> None:
+    import cProfile
+    import pstats
+    import time
+
+    agent = default_source()
+    corpus = synthetic.make_corpus(seed=0)
+    first, second = corpus.targets[0], corpus.targets[1]
+    agent.learn_speaker(first.name, first.train.subset(minutes=2, seed=0),
+                        strategy=args.strategy, holdout=0, iterations=args.iterations)  # fmt: skip
+    exp = second.train.subset(minutes=2, seed=0)
+    profiler = cProfile.Profile()
+    start = time.perf_counter()
+    profiler.enable()
+    agent.learn_speaker(second.name, exp, strategy=args.strategy, holdout=0,
+                        iterations=args.iterations)  # fmt: skip
+    profiler.disable()
+    print(f"second speaker, {args.iterations} iterations: {time.perf_counter() - start:.1f} s")
+    pstats.Stats(profiler).sort_stats("cumulative").print_stats(args.top)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="what", required=True)
@@ -70,9 +92,13 @@ def main() -> None:
     c.add_argument("--settings", default="{}", help='strategy settings as JSON, e.g. {"lr": 1e-3}')
     k = sub.add_parser("cost")
     k.add_argument("--strategies", default="")
+    p = sub.add_parser("profile")
+    p.add_argument("--strategy", default="cdiffgan")
+    p.add_argument("--iterations", type=int, default=150)
+    p.add_argument("--top", type=int, default=30)
     args = parser.parse_args()
     torch.manual_seed(0)
-    {"curve": curve, "cost": cost}[args.what](args)
+    {"curve": curve, "cost": cost, "profile": profile}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ the directory's lock, so a crash or kill mid-learning leaves the previous versio
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -150,16 +151,12 @@ def _loss_summary(history: list[dict[str, float]]) -> dict[str, float]:
 
 
 def source_inputs_memory(experience: Experience, row: int, minutes: float, seed: int):
-    """What ``Agent.pretrain(keep_inputs_minutes=...)`` keeps of a source speaker: whole 64-frame
-    input windows (audio, and text when present) of a seeded subset, never poses."""
-    from personalize.data.experience import WINDOW
+    """What ``Agent.pretrain(keep_inputs_minutes=...)`` keeps of a source speaker: the input
+    windows (never poses) of a seeded ``minutes`` subset, as ``cdiffgan`` keeps of a speaker."""
     from strategies.base import SpeakerMemory
 
-    windows = experience.subset(minutes=minutes, seed=seed).windows(hop=WINDOW)
-    tensors = {"audio": windows.audio}
-    if windows.text is not None:
-        tensors["text"] = windows.text
-    return SpeakerMemory(experience.speaker, row, "inputs", tensors)
+    subset = experience.subset(minutes=minutes, seed=seed)
+    return SpeakerMemory.of_experience(experience.speaker, row, "inputs", subset)
 
 
 class Agent:
@@ -225,7 +222,7 @@ class Agent:
                 without it ``cdiffgan`` forgets the source speakers (docs/results.md).
             **settings: ``batch_size``, ``lr`` or model-config overrides.
         """
-        if keep_inputs_minutes < 0:
+        if not math.isfinite(keep_inputs_minutes) or keep_inputs_minutes < 0:
             raise ConfigError(f"keep_inputs_minutes must be >= 0, got {keep_inputs_minutes}")
         from personalize.training import pretrain
 

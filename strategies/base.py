@@ -72,6 +72,22 @@ class SpeakerMemory:
         """Bytes of the stored tensors."""
         return int(sum(a.nbytes for a in self.tensors.values()))
 
+    @classmethod
+    def of_experience(
+        cls, speaker: str, row: int, kind: Keeps, experience: Experience
+    ) -> SpeakerMemory:
+        """What ``kind`` allows of ``experience``: its whole non-overlapping windows (the
+        distinct data, not the hop-5 training views), inputs only unless ``"real data"``."""
+        if kind == "nothing":
+            return cls(speaker, row, kind)
+        w = experience.windows(hop=WINDOW)
+        tensors = {"audio": w.audio}
+        if w.text is not None:
+            tensors["text"] = w.text
+        if kind == "real data":
+            tensors["poses"] = w.poses
+        return cls(speaker, row, kind, tensors)
+
     def windows(self) -> Windows:
         """The stored windows (poses zero-filled when only inputs are kept)."""
         audio = self.tensors["audio"]
@@ -214,12 +230,7 @@ class Strategy:
         memory = dict(ctx.memory)
         if self.keeps == "nothing":
             return memory
-        # Whole non-overlapping windows: the distinct data, not the hop-5 training views.
-        w = ctx.experience.windows(hop=WINDOW)
-        tensors = {"audio": w.audio}
-        if w.text is not None:
-            tensors["text"] = w.text
-        if self.keeps == "real data":
-            tensors["poses"] = w.poses
-        memory[ctx.speaker] = SpeakerMemory(ctx.speaker, ctx.row, self.keeps, tensors)
+        memory[ctx.speaker] = SpeakerMemory.of_experience(
+            ctx.speaker, ctx.row, self.keeps, ctx.experience
+        )
         return memory

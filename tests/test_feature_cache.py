@@ -132,5 +132,6 @@ def test_source_inputs_kept_at_pretraining_are_rehearsed_by_cdiffgan(tiny_corpus
 
 def test_source_inputs_are_not_kept_by_default(tiny_agent):
     assert tiny_agent.memory == {}
-    with pytest.raises(ConfigError, match="keep_inputs_minutes"):
-        type(tiny_agent).pretrain([], keep_inputs_minutes=-1)
+    for bad in (-1, float("nan")):
+        with pytest.raises(ConfigError, match="keep_inputs_minutes"):
+            type(tiny_agent).pretrain([], keep_inputs_minutes=bad)

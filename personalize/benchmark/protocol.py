@@ -322,11 +322,16 @@ def _run_cells_in_parallel(
         initargs=(config.model_dump_json(), threads),
     ) as pool:
         futures = {pool.submit(_cell_job, s, seed, str(out)): (s, seed) for s, seed in keys}
-        for future in as_completed(futures):
-            key = futures[future]
-            done[key] = future.result()
-            if progress:
-                print(f"finished {key[0]} seed {key[1]} ({len(done)}/{len(keys)})", flush=True)
+        try:
+            for future in as_completed(futures):
+                key = futures[future]
+                done[key] = future.result()
+                if progress:
+                    print(f"finished {key[0]} seed {key[1]} ({len(done)}/{len(keys)})", flush=True)
+        except BaseException:
+            # A failed cell or an interrupt: start no more cells (finished ones stay on disk).
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
     return done
 
 
