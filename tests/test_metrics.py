@@ -369,3 +369,265 @@ def test_pck_bad_alphas() -> None:
         metrics.pck(x, x, alphas=())
     with pytest.raises(ValueError):
         metrics.pck(x, x, alphas=(-0.1,))
+
+
+# ----------------------------------------------------------------------------- beats (issue 11)
+
+SR = 16_000
+BEAT_HZ = 0.8  # the sinusoid's speed vanishes every 1 / (2 · 0.8) = 0.625 s
+BEAT_FRAMES = 90  # 6 s at 15 fps
+
+
+def _sinusoid(frames: int = BEAT_FRAMES, hz: float = BEAT_HZ) -> np.ndarray:
+    """Arms swinging along x as 50·sin(2π·hz·t); the speed is 0 at t = (k + ½) / (2·hz)."""
+    t = np.arange(frames) / 15.0
+    poses = np.zeros((frames, 52, 2))
+    poses[:, 1:7, 0] = 50.0 * np.sin(2 * np.pi * hz * t)[:, None]
+    poses[:, 0] = (640.0, 360.0)  # absolute neck position: ignored
+    return poses
+
+
+def _speed_minima(frames: int = BEAT_FRAMES, hz: float = BEAT_HZ) -> np.ndarray:
+    k = np.arange(int(2 * hz * frames / 15.0) + 1)
+    times = (k + 0.5) / (2 * hz)
+    return times[times < (frames - 1) / 15.0]
+
+
+def _bursts(onsets: np.ndarray, kind: str, seconds: float = 6.0, seed: int = 0) -> np.ndarray:
+    """Decaying noise or 440 Hz tone bursts starting at ``onsets`` (s), in digital silence."""
+    rng = np.random.default_rng(seed)
+    wave = np.zeros(int(seconds * SR))
+    tt = np.arange(int(0.2 * SR)) / SR
+    for t0 in onsets:
+        start = int(round(t0 * SR))
+        carrier = rng.normal(size=tt.size) if kind == "noise" else np.sin(2 * np.pi * 440 * tt)
+        burst = 0.5 * carrier * np.exp(-tt / 0.03)
+        wave[start : start + tt.size] += burst[: wave.size - start]
+    return wave.astype(np.float32)
+
+
+ONSETS = np.array([0.3137, 0.8021, 1.2555, 1.9003, 2.4468, 3.1049, 3.6, 4.41, 5.2])
+
+
+def _features(wave: np.ndarray) -> np.ndarray:
+    from personalize.data import audio_features
+
+    return audio_features(wave, SR)
+
+
+def test_beat_consistency_hand_computed() -> None:
+    beats = np.array([0.5, 1.1, 2.0])
+    assert metrics.beat_consistency(beats, beats) == 1.0
+    # one audio beat 1 σ from its nearest motion beat, the other on one
+    assert metrics.beat_consistency([1.0], [1.0, 1.3], sigma=0.3) == pytest.approx(
+        (1.0 + np.exp(-0.5)) / 2
+    )
+    assert metrics.beat_consistency([1.0], [1.2], sigma=0.1) == pytest.approx(np.exp(-2.0))
+    assert metrics.BC_SIGMA == 0.3
+    assert metrics.beat_consistency([1.0], [1.3]) == pytest.approx(np.exp(-0.5))
+
+
+def test_beat_consistency_averages_over_audio_beats() -> None:
+    # BEAT's direction: each audio beat looks for its nearest motion beat, so a motion beat
+    # far from any audio beat costs nothing, and an audio beat far from any motion beat does.
+    assert metrics.beat_consistency([1.0, 5.0], [1.0]) == 1.0
+    assert metrics.beat_consistency([1.0], [1.0, 5.0]) == pytest.approx(0.5)
+
+
+def test_beat_consistency_empty_beats() -> None:
+    assert metrics.beat_consistency([], [1.0, 2.0]) == 0.0
+    assert np.isnan(metrics.beat_consistency([1.0], []))
+    assert np.isnan(metrics.beat_consistency(np.zeros(0), np.zeros(0)))
+
+
+@pytest.mark.parametrize(
+    ("motion", "audio", "sigma"),
+    [
+        (np.zeros((2, 2)), [1.0], 0.3),
+        ([1.0, np.nan], [1.0], 0.3),
+        ([1.0], [np.inf], 0.3),
+        (["a"], [1.0], 0.3),
+        ([1.0], [1.0], 0.0),
+        ([1.0], [1.0], -0.1),
+        ([1.0], [1.0], float("nan")),
+    ],
+)
+def test_beat_consistency_bad_input_raises(motion: object, audio: object, sigma: float) -> None:
+    with pytest.raises(ValueError):
+        metrics.beat_consistency(motion, audio, sigma=sigma)
+
+
+def test_kinematic_beats_of_a_sinusoid() -> None:
+    beats = metrics.kinematic_beats(_sinusoid())
+    expected = _speed_minima()
+    assert beats.shape == expected.shape
+    np.testing.assert_allclose(beats, expected, atol=1.0 / 15)
+    assert np.all(np.diff(beats) > 0)
+    np.testing.assert_allclose(metrics.kinematic_beats(_sinusoid(), fps=30), beats / 2)
+
+
+def test_kinematic_beats_use_the_chosen_joints_only() -> None:
+    assert metrics.UPPER_BODY_JOINTS == (1, 2, 3, 4, 5, 6)
+    poses = _sinusoid()
+    poses[:, 10:52] = np.random.default_rng(0).normal(0.0, 30.0, size=(BEAT_FRAMES, 42, 2))
+    poses[:, 7:10] = 1000.0 * np.arange(BEAT_FRAMES)[:, None, None]  # masked: ignored
+    np.testing.assert_array_equal(
+        metrics.kinematic_beats(poses), metrics.kinematic_beats(_sinusoid())
+    )
+    wrists = metrics.kinematic_beats(poses, joints=(3, 6))
+    np.testing.assert_allclose(wrists, _speed_minima(), atol=1.0 / 15)
+
+
+def test_kinematic_beats_of_still_or_short_motion_are_empty() -> None:
+    assert metrics.kinematic_beats(np.zeros((30, 52, 2))).size == 0
+    linear = _linear_motion(30, (3.0, 4.0))  # constant speed: no strict minimum
+    assert metrics.kinematic_beats(linear).size == 0
+    assert metrics.kinematic_beats(_sinusoid()[:2]).size == 0
+
+
+def test_kinematic_beats_bad_input_raises() -> None:
+    with pytest.raises(PoseError, match="one sequence"):
+        metrics.kinematic_beats(np.zeros((2, 30, 52, 2)))
+    with pytest.raises(PoseError):
+        metrics.kinematic_beats(np.zeros((1, 52, 2)))
+    bad = _sinusoid()
+    bad[4, 2, 0] = np.nan
+    with pytest.raises(PoseError, match="NaN"):
+        metrics.kinematic_beats(bad)
+    for joints in [(0, 1), (1, 52), (), (1.5,)]:
+        with pytest.raises(ValueError):
+            metrics.kinematic_beats(_sinusoid(), joints=joints)
+    with pytest.raises(ValueError):
+        metrics.kinematic_beats(_sinusoid(), fps=0)
+
+
+@pytest.mark.parametrize("kind", ["noise", "tone"])
+def test_audio_onsets_of_bursts(kind: str) -> None:
+    onsets = metrics.audio_onsets(_features(_bursts(ONSETS, kind)))
+    # one onset per burst, each within 20 ms (the 80 dB floor keeps the tone's decay into
+    # digital silence from adding onsets)
+    assert onsets.shape == ONSETS.shape
+    np.testing.assert_allclose(onsets, ONSETS, atol=0.02)
+    assert np.all(np.diff(onsets) > 0)
+
+
+def test_audio_onsets_of_silence_and_bad_features() -> None:
+    from personalize.errors import AudioError
+
+    assert metrics.audio_onsets(np.full((400, 64), np.log(1e-6))).size == 0
+    assert metrics.audio_onsets(np.zeros((1, 64))).size == 0
+    feats = _features(_bursts(ONSETS[:3], "noise", seconds=2.0))
+    for bad in [feats[:, :63], feats[None], np.zeros((0, 64))]:
+        with pytest.raises(AudioError):
+            metrics.audio_onsets(bad)
+    nan = feats.copy()
+    nan[10, 3] = np.nan
+    with pytest.raises(AudioError, match="NaN"):
+        metrics.audio_onsets(nan)
+    with pytest.raises(ValueError):
+        metrics.audio_onsets(feats, audio_fps=-100.0)
+
+
+@pytest.fixture(scope="module")
+def on_beat_features() -> np.ndarray:
+    """Noise bursts on the speed minima of :func:`_sinusoid`."""
+    return _features(_bursts(_speed_minima(), "noise"))
+
+
+def test_beat_consistency_poses_of_aligned_and_shifted_audio(on_beat_features: np.ndarray) -> None:
+    poses = _sinusoid()
+    aligned = metrics.beat_consistency_poses(poses, on_beat_features)
+    assert aligned > 0.99  # every onset within a pose frame of a motion beat
+    motion = metrics.kinematic_beats(poses)
+    audio = metrics.audio_onsets(on_beat_features)
+    assert aligned == pytest.approx(metrics.beat_consistency(motion, audio))
+    # bursts half a beat period (0.3125 s) late: each is ~0.31 s from the nearest beat
+    late = _features(_bursts(_speed_minima() + 0.3125, "noise"))
+    shifted = metrics.beat_consistency_poses(poses, late)
+    assert shifted < 0.7
+    assert shifted == pytest.approx(np.exp(-(0.3125**2) / (2 * 0.3**2)), abs=0.08)
+    assert metrics.beat_consistency_poses(np.zeros((BEAT_FRAMES, 52, 2)), late) == 0.0
+
+
+def test_beat_consistency_poses_pools_audio_beats_over_windows(
+    on_beat_features: np.ndarray,
+) -> None:
+    poses = _sinusoid()
+    sparse = _features(_bursts(_speed_minima()[:2] + 0.3125, "noise"))[: len(on_beat_features)]
+    n_dense = metrics.audio_onsets(on_beat_features).size
+    n_sparse = metrics.audio_onsets(sparse).size
+    assert n_sparse == 2 and n_dense > n_sparse
+    dense_bc = metrics.beat_consistency_poses(poses, on_beat_features)
+    sparse_bc = metrics.beat_consistency_poses(poses, sparse)
+    pooled = metrics.beat_consistency_poses(
+        np.stack([poses, poses]), np.stack([on_beat_features, sparse])
+    )
+    expected = (dense_bc * n_dense + sparse_bc * n_sparse) / (n_dense + n_sparse)
+    assert pooled == pytest.approx(expected)
+    silent = np.full_like(on_beat_features, np.log(1e-6))
+    assert np.isnan(metrics.beat_consistency_poses(poses, silent))
+
+
+def test_beat_consistency_poses_bad_input_raises(on_beat_features: np.ndarray) -> None:
+    from personalize.errors import AudioError
+
+    poses = _sinusoid()
+    with pytest.raises(AudioError, match="same N"):
+        metrics.beat_consistency_poses(np.stack([poses, poses]), on_beat_features[None])
+    with pytest.raises(AudioError):
+        metrics.beat_consistency_poses(poses, on_beat_features[None])
+    with pytest.raises(PoseError):
+        metrics.beat_consistency_poses(poses[:, :51], on_beat_features)
+    with pytest.raises(ValueError):
+        metrics.beat_consistency_poses(poses, on_beat_features, sigma=0)
+
+
+# ----------------------------------------------------------------------------- diversity
+
+
+def test_diversity_ratio_of_scaled_and_constant_copies() -> None:
+    true = _random_poses((3, 20), seed=1)
+    assert metrics.diversity_ratio(true, true) == pytest.approx(1.0)
+    assert metrics.diversity_ratio(0.5 * true, true) == pytest.approx(0.5)
+    shifted = true.copy()
+    shifted[..., 0, :] += 300.0  # the absolute neck position does not matter
+    assert metrics.diversity_ratio(2.0 * shifted, true) == pytest.approx(2.0)
+    held = np.broadcast_to(true[0, 0], true.shape)
+    assert metrics.diversity_ratio(held, true) == 0.0
+    assert metrics.diversity_ratio(true[0], true) > 0  # frame counts may differ
+
+
+def test_diversity_ratio_hand_computed_joints() -> None:
+    true = np.zeros((4, 52, 2))
+    true[:, 3, 0] = [0.0, 2.0, 0.0, 2.0]  # std 1 along x of joint 3, 0 elsewhere
+    pred = np.zeros((4, 52, 2))
+    pred[:, 3, 1] = [0.0, 6.0, 0.0, 6.0]  # std 3 along y of joint 3
+    # means over (joint 3, joint 6) × (x, y): 3/4 over 1/4
+    assert metrics.diversity_ratio(pred, true, joints=(3, 6)) == pytest.approx(3.0)
+    assert metrics.diversity_ratio(pred, true) == pytest.approx(3.0)  # same over 4 joints
+
+
+def test_diversity_ratio_bad_input_raises() -> None:
+    true = _random_poses((10,))
+    with pytest.raises(PoseError, match="no spread"):
+        metrics.diversity_ratio(true, np.broadcast_to(true[0], true.shape))
+    with pytest.raises(PoseError, match="no spread"):
+        metrics.diversity_ratio(true, true[:1])
+    bad = true.copy()
+    bad[3, 2, 0] = np.nan
+    with pytest.raises(PoseError, match="NaN"):
+        metrics.diversity_ratio(bad, true)
+    with pytest.raises(PoseError):
+        metrics.diversity_ratio(np.zeros((10, 51, 2)), true)
+    with pytest.raises(ValueError):
+        metrics.diversity_ratio(true, true, joints=(0, 3))
+
+
+def test_grounding_gap() -> None:
+    assert metrics.grounding_gap(0.6, 0.4) == pytest.approx(0.2)
+    assert metrics.grounding_gap(0.5, 0.5) == 0.0  # a model that ignores speech
+    assert metrics.grounding_gap(np.float32(0.25), 0.5) == pytest.approx(-0.25)
+    assert np.isnan(metrics.grounding_gap(float("nan"), 0.5))
+    for bad in [("a", 0.5), (np.array([0.1, 0.2]), 0.5), (0.5, float("inf")), (True, 0.5)]:
+        with pytest.raises(ValueError):
+            metrics.grounding_gap(*bad)
