@@ -22,16 +22,23 @@ def cache_root() -> Path:
 def default_source(seed: int = 0, iterations: int | None = None, verbose: bool = True) -> Agent:
     """The default source model (cpu preset, default schedule) on ``make_corpus(seed)``'s source.
 
-    Pretrained once and cached under ``$PERSONALIZE_CACHE/bench-source-seed<N>-it<N>``.
+    Pretrained once and cached under ``$PERSONALIZE_CACHE/bench-source-v<G>-seed<N>-it<N>``,
+    ``G`` the corpus generator version (a new corpus never meets an old cached source).
     """
     tag = "default" if iterations is None else str(iterations)
-    path = cache_root() / f"bench-source-seed{seed}-it{tag}"
+    path = cache_root() / f"bench-source-v{synthetic.GENERATOR_VERSION}-seed{seed}-it{tag}"
     if (path / "manifest.json").is_file():
         return _detached(Agent.load(path, device="cpu"))
     corpus = synthetic.make_corpus(seed=seed)
     start = time.perf_counter()
-    agent = Agent.pretrain(corpus.source.train, iterations=iterations, seed=seed,
-                           validation=corpus.source.test, device="cpu")  # fmt: skip
+    agent = Agent.pretrain(
+        corpus.source.train,
+        iterations=iterations,
+        seed=seed,
+        validation=corpus.source.test,
+        device="cpu",
+        keep_inputs_minutes=0,
+    )  # fmt: skip  (the benchmark's protocol)
     if verbose:
         print(f"pretrained the source model in {time.perf_counter() - start:.0f} s")
     tmp = path.with_name(path.name + ".partial")

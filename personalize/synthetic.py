@@ -52,7 +52,7 @@ from personalize.errors import ConfigError, DataError, UnknownSpeakerError
 FORMAT_VERSION = 1
 """Version of the on-disk ``corpus.json`` written by :func:`write_corpus`."""
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 """Bumped whenever a change alters the generated data for a given seed."""
 
 SOURCE_NAME = "lec_cosmic"
@@ -218,22 +218,22 @@ _ARCHETYPES: dict[str, dict] = {
         rest_curl=0.35, beat_gain=1.3, sway=1.2, num_strokes=4,
     ),
     "maher": dict(
-        voice=Voice(135.0, 4.0, 1.03, -1.0, 0.5), dominant_arm="left", extent=0.9,
-        gesture_rate=0.55, lag_s=0.2, orientation_deg=-12.0, tilt_deg=-3.0,
+        voice=Voice(135.0, 4.0, 1.03, -1.0, 0.5), dominant_arm="left", extent=1.15,
+        gesture_rate=0.65, lag_s=0.2, orientation_deg=-12.0, tilt_deg=-3.0,
         rest_right=(8.0, 70.0, 0.0, 0.75), rest_left=(8.0, 70.0, 0.0, 0.75),
         rest_curl=0.55, beat_gain=0.8, sway=0.8, num_strokes=6,
     ),
     "chemistry": dict(
-        voice=Voice(205.0, 4.6, 1.17, -2.0, 0.4), dominant_arm="both", extent=0.7,
+        voice=Voice(205.0, 4.6, 1.17, -2.0, 0.4), dominant_arm="both", extent=0.95,
         gesture_rate=1.0, lag_s=0.06, orientation_deg=6.0, tilt_deg=1.0,
         rest_right=(18.0, 125.0, -10.0, 0.55), rest_left=(18.0, 125.0, -10.0, 0.55),
         rest_curl=0.25, beat_gain=1.1, sway=1.0, num_strokes=5,
     ),
     "ytch_prof": dict(
-        voice=Voice(98.0, 3.7, 0.95, 2.0, 0.6), dominant_arm="right", extent=1.15,
-        gesture_rate=0.45, lag_s=-0.22, orientation_deg=-22.0, tilt_deg=-1.5,
+        voice=Voice(98.0, 3.7, 0.95, 2.0, 0.6), dominant_arm="right", extent=1.5,
+        gesture_rate=0.6, lag_s=-0.22, orientation_deg=-22.0, tilt_deg=-1.5,
         rest_right=(8.0, 40.0, 0.0, 0.85), rest_left=(6.0, 30.0, 0.0, 0.9),
-        rest_curl=0.5, beat_gain=0.6, sway=0.7, num_strokes=4,
+        rest_curl=0.5, beat_gain=1.3, sway=0.7, num_strokes=4,
     ),
     "lec_evol": dict(
         voice=Voice(160.0, 4.2, 1.1, 0.0, 0.5), dominant_arm="left", extent=1.1,
@@ -254,8 +254,8 @@ def _random_archetype(rng: np.random.Generator) -> dict:
             float(rng.uniform(0.95, 1.18)), float(rng.uniform(-2, 2)),
             float(rng.uniform(0.35, 0.6)),
         ),
-        dominant_arm=str(rng.choice(ARMS)), extent=float(rng.uniform(0.7, 1.35)),
-        gesture_rate=float(rng.uniform(0.45, 1.0)), lag_s=float(rng.uniform(-0.2, 0.2)),
+        dominant_arm=str(rng.choice(ARMS)), extent=float(rng.uniform(0.95, 1.4)),
+        gesture_rate=float(rng.uniform(0.55, 1.0)), lag_s=float(rng.uniform(-0.2, 0.2)),
         orientation_deg=float(rng.uniform(-20, 20)), tilt_deg=float(rng.uniform(-3, 3)),
         rest_right=rest, rest_left=rest, rest_curl=float(rng.uniform(0.25, 0.55)),
         beat_gain=float(rng.uniform(0.6, 1.3)), sway=float(rng.uniform(0.7, 1.2)),
@@ -269,10 +269,10 @@ def _draw_strokes(
     """A vocabulary of distinct strokes: farthest-point picks among random gesture targets.
 
     Targets are drawn in the gesture space in front of the chest (shoulder 0-55 deg, elbow
-    35-150 deg, wrist +-35 deg, reach 0.45-1) and stored as offsets from the rest pose.
+    15-165 deg, wrist +-45 deg, reach 0.4-1) and stored as offsets from the rest pose.
     """
-    low = np.array([0.0, 35.0, -35.0, 0.45])
-    high = np.array([55.0, 150.0, 35.0, 1.0])
+    low = np.array([0.0, 15.0, -45.0, 0.4])
+    high = np.array([55.0, 165.0, 45.0, 1.0])
     candidates = rng.uniform(low, high, size=(48, 4))
     scaled = candidates / (high - low)
     chosen = [int(rng.integers(len(candidates)))]
@@ -290,7 +290,7 @@ def _draw_strokes(
             scale = rng.uniform(0.75, 1.0, 4)
             other = tuple(float(round(v, 3)) for v in offset * scale)
         else:
-            other = tuple(float(round(v, 3)) for v in (rng.uniform(low, high) - rest_arr) * 0.15)
+            other = tuple(float(round(v, 3)) for v in (rng.uniform(low, high) - rest_arr) * 0.3)
         main_hand = shapes[hands[i % len(shapes)]]
         other_hand = main_hand if dominant == "both" else "relaxed"
         if dominant == "left":
@@ -575,19 +575,26 @@ class StrokePlan:
         stroke: index into the speaker's stroke vocabulary.
         syllable: index of the stressed syllable that fired it.
         hold: how long the stroke is held after its rise, seconds.
+        retract: how long the stroke takes to let go after the hold, seconds: the next
+            stroke's rise when another stroke follows in the same phrase (the hands move from
+            one gesture to the next), the slower retraction to rest at the end of a phrase.
     """
 
     time: np.ndarray
     stroke: np.ndarray
     syllable: np.ndarray
     hold: np.ndarray
+    retract: np.ndarray
 
 
 def plan_strokes(style: SpeakerStyle, events: SpeechEvents) -> StrokePlan:
     """Fire a stroke on each stressed syllable at least ``1 / gesture_rate`` s after the last.
 
-    The stroke is ``style.grounding[context bin]``; it is held for 0.2 s plus the nucleus
-    duration. Deterministic given the events, so the choice is a function of the audio.
+    The stroke is ``style.grounding[context bin]``. It is held until the next stroke of the
+    same phrase rises (the hands pass from one gesture to the next, as speakers do inside a
+    phrase), or, for the last stroke of a phrase, until 0.2 s after the phrase's last syllable,
+    then it retracts to rest. Deterministic given the events, so the choice and the hold are
+    functions of the audio.
     """
     bins = context_bins(events)
     centres = events.nucleus_center
@@ -600,11 +607,25 @@ def plan_strokes(style: SpeakerStyle, events: SpeechEvents) -> StrokePlan:
             last = centres[i]
     idx = np.asarray(fired, dtype=np.int64)
     grounding = np.asarray(style.grounding, dtype=np.int64)
+    time = centres[idx] + style.lag_s
+    phrase = events.phrase[idx]
+    ends = events.onset + events.duration
+    hold = np.zeros(len(idx))
+    retract = np.full(len(idx), _STROKE_RETRACT)
+    for k in range(len(idx)):
+        if k + 1 < len(idx) and phrase[k + 1] == phrase[k]:
+            # Let go exactly while the next stroke rises: the weights of the two sum to one.
+            hold[k] = max(0.0, time[k + 1] - time[k] - 2 * _STROKE_RISE)
+            retract[k] = 2 * _STROKE_RISE
+        else:
+            phrase_end = float(ends[events.phrase == phrase[k]].max()) + style.lag_s + 0.2
+            hold[k] = max(0.2, phrase_end - time[k] - _STROKE_RISE)
     return StrokePlan(
-        time=centres[idx] + style.lag_s,
+        time=time,
         stroke=grounding[bins[idx]] if len(idx) else np.zeros(0, np.int64),
         syllable=idx,
-        hold=0.2 + (events.duration[idx] - events.consonant_s[idx]),
+        hold=hold,
+        retract=retract,
     )
 
 
@@ -736,7 +757,7 @@ def _bump_weights(t: np.ndarray, plan: StrokePlan) -> np.ndarray:
     rise = np.clip((dt + _STROKE_RISE) / (2 * _STROKE_RISE), 0.0, 1.0)
     w = 0.5 - 0.5 * np.cos(np.pi * rise)
     after = dt - _STROKE_RISE - plan.hold[None]
-    retract = np.clip(after / _STROKE_RETRACT, 0.0, 1.0)
+    retract = np.clip(after / plan.retract[None], 0.0, 1.0)
     return w * (0.5 + 0.5 * np.cos(np.pi * retract))
 
 
@@ -795,8 +816,8 @@ def animate(
     amp = 10 ** (events.level_db / 20)
     dt = (t[:, None] - (events.nucleus_center[None] + style.lag_s)) / _BEAT_HALF_WIDTH
     beat = ((0.5 + 0.5 * np.cos(np.pi * np.clip(dt, -1, 1))) * amp[None]).sum(axis=1)
-    gain = style.beat_gain * np.array([1.0 if style.dominant_arm != "left" else 0.25,
-                                       1.0 if style.dominant_arm != "right" else 0.25])  # fmt: skip
+    gain = style.beat_gain * np.array([1.0 if style.dominant_arm != "left" else 0.35,
+                                       1.0 if style.dominant_arm != "right" else 0.35])  # fmt: skip
     for k, g in enumerate(gain):
         arm[:, 4 * k + 1] -= 14.0 * g * beat
         arm[:, 4 * k + 2] -= 12.0 * g * beat

@@ -220,7 +220,7 @@ def test_gestures_follow_audio_energy_at_the_speakers_lag(corpus: synthetic.Corp
         wrists = _wrists(spk.style)
         lag = round(spk.style.lag_s * FPS)
         at_lag = _lag_correlation(spk.train.clips, wrists, lag)
-        assert at_lag > 0.15, (spk.name, at_lag)
+        assert at_lag > 0.1, (spk.name, at_lag)  # strokes held through phrases dilute it (v2)
         curve = [_lag_correlation(spk.train.clips, wrists, k) for k in range(-10, 11)]
         peak = (int(np.argmax(curve)) - 10) / FPS
         assert abs(peak - spk.style.lag_s) <= 0.15, (spk.name, peak, spk.style.lag_s)
