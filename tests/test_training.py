@@ -331,6 +331,7 @@ def test_pretrain_scores_validation_next_to_the_mean_pose(small_source, tiny_cor
     result = pretrain(small_source, iterations=2, batch_size=8, device="cpu", validation=test)
     assert set(result.validation) == set(result.baseline) == {
         "pck", "l1", "fid", "w1_speed", "w1_accel",
+        "bc", "diversity", "grounding_pck", "grounding_bc",
     }  # fmt: skip
     assert result.baseline == mean_pose_scores(result.stats, test)
     assert result.validation == evaluate_model(result.model, result.stats, test, 0)
