@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 import torch
@@ -25,6 +25,7 @@ from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
 from personalize import __version__
+from personalize.baselines import baseline_scores
 from personalize.data.audio import audio_features
 from personalize.data.experience import Experience
 from personalize.data.poses import PoseStats
@@ -65,6 +66,10 @@ class LearningReport:
     version: int
     memory_bytes: int
     history: list[dict[str, float]] = field(default_factory=list, repr=False)
+    baselines: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Scores of the trivial baselines on the same held-out slice as ``metrics``
+    (:func:`personalize.baselines.baseline_scores`: ``median``, ``retrieval``, ``source``,
+    ``truth``); empty when nothing was held out."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (without the per-step history)."""
@@ -150,13 +155,25 @@ def _loss_summary(history: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([h[k] for h in tail if k in h])) for k in sorted(keys)}
 
 
+SOURCE_KEEP_INPUTS_MINUTES = 2.0
+"""Default minutes of each source speaker's input windows kept by :meth:`Agent.pretrain`: the
+per-speaker size of the low-resource protocol (28 windows, SPEC 2.5), so that ``cdiffgan``
+rehearses the source speakers as it rehearses every learned one. The benchmark passes 0, the
+published protocol, which scores only the new speakers."""
+
+
 def source_inputs_memory(experience: Experience, row: int, minutes: float, seed: int):
     """What ``Agent.pretrain(keep_inputs_minutes=...)`` keeps of a source speaker: the input
-    windows (never poses) of a seeded ``minutes`` subset, as ``cdiffgan`` keeps of a speaker."""
+    windows (never poses) of a seeded ``minutes`` subset, as ``cdiffgan`` keeps of a speaker.
+
+    A speaker with less than ``minutes`` of whole 64-frame windows keeps all of them."""
     from strategies.base import SpeakerMemory
 
-    subset = experience.subset(minutes=minutes, seed=seed)
-    return SpeakerMemory.of_experience(experience.speaker, row, "inputs", subset)
+    try:
+        experience = experience.subset(minutes=minutes, seed=seed)
+    except DataError:  # fewer windows than asked for: keep every one
+        pass
+    return SpeakerMemory.of_experience(experience.speaker, row, "inputs", experience)
 
 
 class Agent:
@@ -186,6 +203,7 @@ class Agent:
         """The directory this agent commits to (None until saved or loaded)."""
         self._versions: list[VersionRecord] = []
         self._pending: dict[str, bytes] = {}
+        self._source_cache: tuple[str, GestureModel] | None = None
         self._commit(action)
 
     # -- construction -------------------------------------------------------------------
@@ -201,7 +219,7 @@ class Agent:
         device: str | torch.device | None = None,
         progress: bool | str = False,
         license: str = "",
-        keep_inputs_minutes: float = 0.0,
+        keep_inputs_minutes: float = SOURCE_KEEP_INPUTS_MINUTES,
         **settings,
     ) -> Agent:
         """Pretrain a source model on one or more high-resource speakers.
@@ -217,9 +235,12 @@ class Agent:
             license: license/consent note recorded for the source speakers.
             keep_inputs_minutes: keep this many minutes of each source speaker's *input*
                 windows (audio/text features, never poses) as its memory, so that
-                ``cdiffgan`` rehearses the source speakers too. The default 0 keeps nothing,
-                as the published protocol (which scores only the new speakers) assumes;
-                without it ``cdiffgan`` forgets the source speakers (docs/results.md).
+                ``cdiffgan`` rehearses the source speakers too (all of them when a speaker
+                has less). Default 2 (:data:`SOURCE_KEEP_INPUTS_MINUTES`, ≈ 3 MB per source
+                speaker): an app's agent keeps its source speakers. 0 keeps nothing, as the
+                published protocol (which scores only the new speakers) assumes and the
+                benchmark sets; then ``cdiffgan`` forgets the source speakers
+                (docs/results.md).
             **settings: ``batch_size``, ``lr`` or model-config overrides.
         """
         if not math.isfinite(keep_inputs_minutes) or keep_inputs_minutes < 0:
@@ -278,6 +299,7 @@ class Agent:
         agent.path = root
         agent._versions = list(manifest.versions)
         agent._pending = {}
+        agent._source_cache = None
         agent._restore(record, lambda name: read_blob(root, name, manifest), device)
         return agent
 
@@ -540,9 +562,14 @@ class Agent:
         work.eval()
         adapter = outcome.adapter
         gen = AdaptedGenerator(work.generator, adapter) if adapter is not None else None
-        scores = (
-            evaluate_model(work, self.stats, held_out, row, gen) if held_out is not None else {}
-        )
+        scores, baselines = {}, {}
+        if held_out is not None:
+            scores = evaluate_model(work, self.stats, held_out, row, gen)
+            held_out = Experience(name, held_out.clips, source=held_out.source)
+            try:
+                baselines = baseline_scores(train, held_out, self.stats, source=self)
+            except AgentStorageError:  # the source version is unreadable: the rest still
+                baselines = baseline_scores(train, held_out, self.stats)
 
         # Everything below only swaps in finished objects: the commit is the last step.
         registry = self.registry.model_copy(deep=True)
@@ -589,6 +616,7 @@ class Agent:
             version=self.version,
             memory_bytes=sum(m.nbytes for m in self.memory.values()),
             history=outcome.history,
+            baselines=baselines,
         )
 
     # -- generation and evaluation ------------------------------------------------------
@@ -631,12 +659,76 @@ class Agent:
         )
         return self.stats.encode(poses) if normalized else poses
 
-    def evaluate(self, experience: Experience, speaker: str | None = None) -> dict[str, float]:
-        """Score the agent on held-out data: ``{"pck", "l1", "fid", "w1_speed", "w1_accel"}``."""
+    @overload
+    def evaluate(
+        self, experience: Experience, speaker: str | None = None, *, baselines: None = None
+    ) -> dict[str, float]: ...
+
+    @overload
+    def evaluate(
+        self, experience: Experience, speaker: str | None = None, *, baselines: Experience
+    ) -> dict[str, dict[str, float]]: ...
+
+    def evaluate(self, experience, speaker=None, *, baselines=None):
+        """Score the agent on a speaker's held-out data, optionally beside the baselines.
+
+        Args:
+            experience: the speaker's held-out data.
+            speaker: a known speaker (default: ``experience.speaker``).
+            baselines: the speaker's *training* data, optional. The agent keeps no speaker's
+                poses, so the ``median`` and ``retrieval`` baselines need them passed in (e.g.
+                the train split of a data folder); ``source`` is the agent as pretrained.
+
+        Returns:
+            Without ``baselines``: the model's scores
+            (:data:`personalize.evaluation.SCORE_KEYS`: ``pck``, ``l1``, ``fid``,
+            ``w1_speed``, ``w1_accel``, ``bc``, ``diversity``, ``grounding_pck``,
+            ``grounding_bc``). With ``baselines``: a score table ``{"model": scores,
+            "median": ..., "retrieval": ..., "source": ..., "truth": ...}``
+            (:func:`personalize.baselines.baseline_scores`).
+
+        Raises:
+            UnknownSpeakerError: for a speaker the agent does not know.
+            DataError: if the data has no 64-frame window to score.
+        """
         name = speaker or experience.speaker
-        return evaluate_model(
+        scores = evaluate_model(
             self.model, self.stats, experience, self._row(name), self.generator_for(name)
         )
+        if baselines is None:
+            return scores
+        test = Experience(name, experience.clips, source=experience.source)
+        return {"model": scores, **baseline_scores(baselines, test, self.stats, source=self)}
+
+    def source_model(self, speaker: str | None = None) -> tuple[GestureModel, int]:
+        """The unadapted source model and the style row it generates ``speaker`` with.
+
+        The model is the agent's first version (as pretrained), loaded from its stored weights
+        (cached). The row is the speaker's own when it is a source speaker, else the first
+        source speaker's: what the agent generated before it learned anything new.
+
+        Returns:
+            ``(GestureModel in eval mode, style row)``.
+
+        Raises:
+            AgentStorageError: if the first version's weights are no longer available (an
+                agent detached from its directory after learning).
+        """
+        first = self._versions[0]
+        if self._source_cache is None or self._source_cache[0] != first.weights:
+            if first.weights == self._versions[-1].weights:  # nothing learned yet
+                model = self.model.clone()
+            else:
+                config = ModelConfig.model_validate(first.config)
+                data = self._fetch(first.weights)
+                tensors = _read_tensors(data, "weights of the source version")
+                model = GestureModel.from_config_and_tensors(
+                    config, tensors, f"{BLOBS}/{first.weights}"
+                )
+            self._source_cache = (first.weights, model.to(self.model.device).eval())
+        registry = first.registry
+        row = registry.get(speaker).row if speaker in registry else registry.speakers[0].row
+        return self._source_cache[1], row
 
     def generator_for(self, speaker: str) -> torch.nn.Module | None:
         """The generator override for one speaker: its adapter over the shared generator, or

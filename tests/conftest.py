@@ -40,15 +40,21 @@ def tiny_corpus():
 
 @pytest.fixture(scope="session")
 def tiny_agent_session(tiny_corpus):
-    """A source model pretrained briefly on the tiny corpus (do not modify: use tiny_agent)."""
+    """A source model pretrained briefly on the tiny corpus (do not modify: use tiny_agent).
+
+    It keeps no source inputs (``keep_inputs_minutes=0``, the benchmark's protocol setting),
+    so that the tests of strategies see only the speakers they teach; the product default
+    (2 minutes kept) is tested in test_feature_cache.py.
+    """
     import torch
 
     from personalize import Agent
 
     torch.manual_seed(0)
     return Agent.pretrain(
-        tiny_corpus.source.train, iterations=TINY_PRETRAIN_ITERATIONS, seed=0, device="cpu"
-    )
+        tiny_corpus.source.train, iterations=TINY_PRETRAIN_ITERATIONS, seed=0, device="cpu",
+        keep_inputs_minutes=0,
+    )  # fmt: skip
 
 
 @pytest.fixture

@@ -29,7 +29,10 @@ from strategies.finetune import Finetune
 from strategies.registry import register
 
 QUICK = dict(strategy="finetune", iterations=4, batch_size=8)
-SCORE_KEYS = {"pck", "l1", "fid", "w1_speed", "w1_accel"}
+SCORE_KEYS = {
+    "pck", "l1", "fid", "w1_speed", "w1_accel",  # SPEC 6
+    "bc", "diversity", "grounding_pck", "grounding_bc",  # issue 11
+}  # fmt: skip
 
 
 # -- test strategies ----------------------------------------------------------------------
@@ -122,6 +125,10 @@ def test_learn_speaker_reports(tiny_agent, tiny_corpus):
     assert report.speaker == "maher" and report.strategy == "finetune"
     assert report.iterations == 4 and report.seconds > 0
     assert set(report.metrics) == SCORE_KEYS and all(np.isfinite(list(report.metrics.values())))
+    assert list(report.baselines) == ["median", "retrieval", "source", "truth"]
+    for which in ("median", "retrieval", "source"):  # the same held-out slice, the same keys
+        assert set(report.baselines[which]) == SCORE_KEYS
+    assert report.baselines["median"]["grounding_pck"] == 0.0  # a still pose ignores speech
     assert report.version == tiny_agent.version == 2
     assert report.config["iterations"] == 4 and report.memory_bytes == 0
     assert len(report.history) > 0 and report.losses
@@ -182,6 +189,35 @@ def test_evaluate_keys(taught, tiny_corpus):
     assert set(scores) == SCORE_KEYS and 0 <= scores["pck"] <= 1
     source = taught.evaluate(tiny_corpus.source.test)  # speaker taken from the experience
     assert set(source) == SCORE_KEYS
+
+
+def test_evaluate_beside_the_baselines(taught, tiny_corpus):
+    from personalize.baselines import median_baseline
+    from personalize.evaluation import evaluate_model, evaluation_windows, score_windows
+
+    target = tiny_corpus.targets[0]
+    train = target.train.subset(minutes=1, seed=0)
+    table = taught.evaluate(target.test, speaker="maher", baselines=train)
+    assert list(table) == ["model", "median", "retrieval", "source", "truth"]
+    assert table["model"] == taught.evaluate(target.test, speaker="maher")
+    windows = evaluation_windows(target.test)
+    median = score_windows(median_baseline(train, target.test), windows, taught.stats)
+    assert table["median"] == median
+    # source: the agent as pretrained, with the source speaker's row (maher is not a source)
+    model, row = taught.source_model("maher")
+    assert row == 0 and table["source"] == evaluate_model(model, taught.stats, target.test, 0)
+
+
+def test_source_model_is_the_pretrained_version(tiny_agent_session, taught, tiny_corpus):
+    model, row = taught.source_model(taught.speakers[0].name)
+    pretrained = tiny_agent_session.model.state_dict()
+    assert row == 0 and model.state_dict().keys() == pretrained.keys()
+    assert all(torch.equal(v, pretrained[k]) for k, v in model.state_dict().items())
+    assert not all(  # learning maher changed the shared weights, not the source model
+        torch.equal(v, pretrained[k])
+        for k, v in taught.model.state_dict().items()
+        if k in pretrained and v.shape == pretrained[k].shape
+    )
 
 
 # -- persistence and versions --------------------------------------------------------------

@@ -9,6 +9,7 @@ import pytest
 
 from personalize import metrics
 from personalize.benchmark import BenchmarkConfig, run_benchmark, summarize
+from personalize.benchmark.report import PER_SPEAKER
 from personalize.errors import ConfigError
 
 SMALL = dict(
@@ -45,7 +46,8 @@ def test_report_structure_and_r_matrices(small_run):
             assert np.isnan(r[0, 1])  # maher is not learned after the first experience
             assert np.all(np.isfinite(r[np.tril_indices(2)]))
         assert len(cell["seconds"]) == 2
-    assert (out / "report.md").read_text().count("| finetune |") == 1
+    # one row in the main table and one in each per-speaker table
+    assert (out / "report.md").read_text().count("| finetune |") == 1 + len(PER_SPEAKER)
 
 
 def test_summary_matches_the_r_matrix_arithmetic(small_run):
@@ -172,3 +174,59 @@ def test_cells_run_in_parallel_workers_give_the_same_records(small_run, tmp_path
             # Workers get their share of the threads, so float rounding differs and a few
             # keypoints near PCK's threshold may flip (measured: 0.0017 at most).
             np.testing.assert_allclose(mine["R"][key], theirs["R"][key], rtol=1e-2, atol=1e-2)
+
+
+def test_baselines_are_recorded_once_per_seed_and_reported_beside_the_strategies(small_run):
+    from personalize.agent import Agent
+    from personalize.baselines import baseline_scores
+    from personalize.benchmark.protocol import load_benchmark_data
+    from personalize.evaluation import SCORE_KEYS
+
+    out, result = small_run
+    assert Agent.load(out / "source").memory == {}  # the published protocol keeps nothing
+    (record,) = result["baselines"]
+    assert record == json.loads((out / "baselines" / "seed0.json").read_text())
+    assert record["seed"] == 0 and record["speakers"] == ["oliver", "maher"]
+    data = load_benchmark_data(BenchmarkConfig(**SMALL))
+    source = Agent.load(out / "source")
+    name, train, test = data.targets[1]
+    expected = baseline_scores(train.subset(minutes=2.0, seed=0), test, source.stats, source)
+    assert _same(record["scores"][name], expected)  # the seed's subset, the source model
+    for scores in record["scores"].values():
+        for which in ("median", "retrieval", "source"):
+            assert set(scores[which]) == set(SCORE_KEYS)
+    for cell in result["cells"]:
+        assert {"bc", "diversity", "grounding_pck", "grounding_bc"} <= set(cell["R"])
+    md = (out / "report.md").read_text()
+    for row in ("median", "retrieval", "source"):
+        assert md.count(f"| *{row}* (baseline) |") == 5  # the main table and 4 per-speaker ones
+    assert md.count("| *truth* (baseline) |") == 3  # the truth has only BC and grounding gaps
+    assert "final BC" in md and "grounding PCK" in md
+    report = json.loads((out / "report.json").read_text())
+    assert report["baseline_summary"]["median"]["mean"]["final_pck"] == pytest.approx(
+        np.mean([s["median"]["pck"] for s in record["scores"].values()])
+    )
+
+
+def test_records_of_older_runs_report_with_blank_cells(small_run, tmp_path):
+    import copy
+
+    from personalize.benchmark.report import markdown_table, summarize_baselines, write_report
+
+    _, result = small_run
+    old = copy.deepcopy(result)
+    old.pop("baselines")  # runs before issue 11: no baselines and four R matrices
+    for cell in old["cells"]:
+        cell["R"] = {k: cell["R"][k] for k in ("pck", "fid", "l1", "w1_speed")}
+    summary = summarize(old)
+    assert "final_bc" not in summary["finetune"]["mean"]
+    assert summarize_baselines(old) == {}
+    table = markdown_table(summary, 2.0, summarize_baselines(old))
+    assert "(baseline)" not in table and "| finetune | 1 |" in table
+    mixed = copy.deepcopy(result)  # one seed recorded before, one after: averaged where present
+    mixed["cells"].append({**old["cells"][0], "seed": 1})
+    assert summarize(mixed)["finetune"]["mean"]["final_bc"] == pytest.approx(
+        summarize(result)["finetune"]["mean"]["final_bc"]
+    )
+    write_report(old, tmp_path)  # no crash, no data: no plots of poses
+    assert "| finetune |" in (tmp_path / "report.md").read_text()

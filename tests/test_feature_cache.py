@@ -130,8 +130,20 @@ def test_source_inputs_kept_at_pretraining_are_rehearsed_by_cdiffgan(tiny_corpus
     assert source.name in agent.memory  # still kept after learning
 
 
-def test_source_inputs_are_not_kept_by_default(tiny_agent):
-    assert tiny_agent.memory == {}
+def test_two_minutes_of_source_inputs_are_kept_by_default(tiny_corpus):
+    from personalize import Agent
+    from personalize.agent import SOURCE_KEEP_INPUTS_MINUTES
+
+    assert SOURCE_KEEP_INPUTS_MINUTES == 2.0
+    source = tiny_corpus.source  # 4 minutes: a 2-minute subset is kept
+    agent = Agent.pretrain(source.train, iterations=2, seed=0, device="cpu")
+    kept = agent.memory[source.name]
+    assert kept.kind == "inputs" and len(kept.tensors["audio"]) == 28  # 2 min of windows
+    short = source.train.subset(minutes=1, seed=0)  # less than 2 minutes: all of it is kept
+    agent = Agent.pretrain(short, iterations=2, seed=0, device="cpu")
+    assert len(agent.memory[source.name].tensors["audio"]) == short.num_windows(hop=64) == 14
+    none = Agent.pretrain(short, iterations=2, seed=0, device="cpu", keep_inputs_minutes=0)
+    assert none.memory == {} and none.registry.get(source.name).memory_kind == "nothing"
     for bad in (-1, float("nan")):
         with pytest.raises(ConfigError, match="keep_inputs_minutes"):
-            type(tiny_agent).pretrain([], keep_inputs_minutes=bad)
+            Agent.pretrain([], keep_inputs_minutes=bad)

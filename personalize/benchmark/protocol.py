@@ -10,6 +10,7 @@ Output folder layout::
         steps.json                        # one entry per finished experience: R rows, times
         poses_exp<i>.npz                  # generated held-out poses after experience i
       cells/<strategy>/seed<k>.json       # the finished cell
+      baselines/seed<k>.json              # median/retrieval/source scores of each target
       report.json, report.md, plots/      # written by personalize.benchmark.report
 
 A killed run resumes from its finished cells and, inside a cell, from its last finished
@@ -31,8 +32,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from personalize.data.experience import WINDOW, Experience
 from personalize.errors import ConfigError, DataError
 
-METRICS = ("pck", "fid", "l1", "w1_speed")
-"""Metrics recorded in R matrices."""
+METRICS = ("pck", "fid", "l1", "w1_speed", "bc", "diversity", "grounding_pck", "grounding_bc")
+"""Metrics recorded in R matrices (cells recorded before issue 11 hold only the first four)."""
+
+BASELINE_FORMAT = 1
+"""Version of the ``baselines/seed<k>.json`` records; a file of another version is redone."""
 
 PATS_ORDER = ("oliver", "maher", "chemistry", "ytch_prof", "lec_evol")
 """The published order on PATS: the source speaker, then the four new speakers."""
@@ -153,6 +157,7 @@ def _source_agent(config: BenchmarkConfig, data: BenchmarkData, out: Path, progr
         seed=config.corpus_seed,
         validation=data.source_test,
         progress="pretraining the source model" if progress else False,
+        keep_inputs_minutes=0,  # the published protocol: nothing of the source is kept
     )
     tmp = out / "source.partial"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -161,9 +166,37 @@ def _source_agent(config: BenchmarkConfig, data: BenchmarkData, out: Path, progr
     return Agent.load(path)
 
 
+def _baselines(config: BenchmarkConfig, data: BenchmarkData, out: Path, seed: int) -> dict:
+    """The baselines of every target for one seed's training subsets, computed once.
+
+    Per target: ``median`` and ``retrieval`` from the seed's subset (the data every strategy
+    learns that speaker from), ``source`` (the pretrained source model with the source
+    speaker's style row, what the agent generates before learning the speaker) and ``truth``
+    (motion scores of the real poses), all on the target's test split
+    (:func:`personalize.baselines.baseline_scores`). Stored in ``baselines/seed<k>.json``.
+    """
+    from personalize.agent import Agent
+    from personalize.baselines import baseline_scores
+
+    path = out / "baselines" / f"seed{seed}.json"
+    saved = _read_json(path)
+    if saved is not None and saved.get("format") == BASELINE_FORMAT:
+        return saved
+    source = Agent.load(out / "source", device="cpu")
+    scores = {}
+    for name, train, test in data.targets:
+        subset = train.subset(minutes=config.minutes, seed=seed)
+        scores[name] = baseline_scores(subset, test, source.stats, source=source)
+    record = {"format": BASELINE_FORMAT, "seed": seed, "minutes": config.minutes,
+              "speakers": [n for n, _, _ in data.targets], "scores": scores}  # fmt: skip
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_json(path, record)
+    return record
+
+
 def _evaluate_all(agent, learned: list[tuple[str, Experience]], m: int):
     """One row of every R matrix (NaN for speakers not learned yet) and the generated poses."""
-    from personalize.evaluation import evaluate_model, evaluation_windows
+    from personalize.evaluation import evaluation_windows, score_windows
     from personalize.inference import generate_for_windows
 
     row = {k: [float("nan")] * m for k in METRICS}
@@ -171,13 +204,12 @@ def _evaluate_all(agent, learned: list[tuple[str, Experience]], m: int):
     for j, (name, test) in enumerate(learned):
         spk_row = agent.registry.get(name).row
         generator = agent.generator_for(name)  # adapter speakers generate through their adapter
-        scores = evaluate_model(agent.model, agent.stats, test, spk_row, generator)
+        windows = evaluation_windows(test)
+        pred = generate_for_windows(agent.model, agent.stats, windows, spk_row, generator)
+        scores = score_windows(pred, windows, agent.stats)  # what evaluate_model returns
         for k in METRICS:
             row[k][j] = float(scores[k])
-        windows = evaluation_windows(test)
-        poses[name] = generate_for_windows(
-            agent.model, agent.stats, windows, spk_row, generator=generator
-        ).reshape(-1, 52, 2)
+        poses[name] = pred.reshape(-1, 52, 2)
     return row, poses
 
 
@@ -251,7 +283,10 @@ def _finish_cell(strategy, seed, data, steps, done: Path, agent_dir: Path) -> di
         "strategy": strategy,
         "seed": seed,
         "speakers": [n for n, _, _ in data.targets],
-        "R": {k: [s["row"][k] for s in steps] for k in METRICS},
+        # steps recorded before a metric existed have no row of it: NaN (a blank cell)
+        "R": {
+            k: [s["row"].get(k, [float("nan")] * len(data.targets)) for s in steps] for k in METRICS
+        },
         "seconds": [s["seconds"] for s in steps],
         "memory_bytes": steps[-1]["memory_bytes"],
         "keeps": steps[-1]["keeps"],
@@ -276,10 +311,14 @@ def _report_finished(config: BenchmarkConfig, out: Path, report: bool) -> dict:
     current = config.model_copy(update={"seeds": done_seeds}).model_dump(mode="json")
     total = float(sum(sum(c["seconds"]) for c in cells))
     result = {"config": current, "cells": cells, "seconds": total}
+    data = None
+    if (out / "source" / "manifest.json").is_file():  # baselines need the source (no training)
+        data = load_benchmark_data(config)
+        result["baselines"] = [_baselines(config, data, out, seed) for seed in done_seeds]
     if report:
         from personalize.benchmark.report import write_report
 
-        write_report(result, out, load_benchmark_data(config))
+        write_report(result, out, data or load_benchmark_data(config))
     return result
 
 
@@ -380,6 +419,7 @@ def run_benchmark(
             raise DataError(f"speaker {name!r} has less than {config.minutes} min of train data")
     start = time.perf_counter()
     _source_agent(config, data, out, progress)
+    baselines = [_baselines(config, data, out, seed) for seed in config.seeds]
     # Seed-major, so that an interrupted run has whole seeds of every strategy to report.
     keys = [(strategy, seed) for seed in config.seeds for strategy in config.strategies]
     if workers > 1:
@@ -387,7 +427,8 @@ def run_benchmark(
     else:
         by_cell = {(s, seed): run_cell(config, data, s, seed, out, progress) for s, seed in keys}
     cells = [by_cell[s, seed] for s in config.strategies for seed in config.seeds]
-    result = {"config": current, "cells": cells, "seconds": time.perf_counter() - start}
+    result = {"config": current, "cells": cells, "seconds": time.perf_counter() - start,
+              "baselines": baselines}  # fmt: skip
     if report:
         from personalize.benchmark.report import write_report
 
