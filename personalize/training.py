@@ -132,6 +132,12 @@ class LoopConfig(BaseModel):
     id_weight: float = 0.1
     noise_std: float = 1.0
     """Std of the per-window noise drawn while training (0 disables it)."""
+    mixture: Literal["labels", "predicted"] = "labels"
+    """What mixes the M sub-generators while training: the k-means ``labels`` of the target
+    frames of real rows (Mix-StAGE: each sub-generator learns its own cluster, the classifier
+    H learns to pick it through L_mix) or H's ``predicted`` probabilities. Generation always
+    uses H; rows that are not real (pseudo targets of remembered inputs) and batches without
+    labels use H's probabilities either way."""
     seed: int = 0
 
 
@@ -330,6 +336,11 @@ class GanLoop:
                     "trained; cache them only for strategies that freeze the encoder"
                 )
             extra["audio_features"] = batch.audio_features
+        if self.config.mixture == "labels" and batch.modes is not None:
+            # Real rows (and rows a strategy treats as real) train their labelled
+            # sub-generator; remembered inputs with pseudo targets keep H's mixture, the one
+            # generation uses, so that L_ccf-style alignment compares like with like.
+            extra["modes"] = torch.where(batch.real[:, None], batch.modes, -1)
         poses, logits, acts = module(
             batch.audio, batch.speaker, batch.text, noise, with_activations=True, **extra
         )
@@ -579,6 +590,7 @@ def pretrain(
     progress: bool | str = False,
     dist: Distributed | None = None,
     adv_weight: float = PRETRAIN_ADV_WEIGHT,
+    mixture: Literal["labels", "predicted"] = "labels",
     plugins: Sequence[LoopPlugin] = (),
     **model_overrides,
 ) -> PretrainResult:
@@ -598,6 +610,7 @@ def pretrain(
         device: training device (default: CUDA when present, else CPU).
         adv_weight: weight of the adversarial term (after its ramp); see
             :data:`PRETRAIN_ADV_WEIGHT`.
+        mixture: what mixes the sub-generators in training (:attr:`LoopConfig.mixture`).
         progress: show a rich progress bar (a string sets its label).
         dist: distributed context (default: read from the torchrun environment).
         plugins: loop plugins (logging, checkpoints) run with the training loop.
@@ -633,7 +646,8 @@ def pretrain(
     banks = [WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)]
     iterations = iterations if iterations is not None else PRETRAIN_ITERATIONS.get(preset, 4000)
     loop_config = LoopConfig(
-        iterations=iterations, batch_size=batch_size, lr=lr, seed=seed, adv_weight=adv_weight
+        iterations=iterations, batch_size=batch_size, lr=lr, seed=seed, adv_weight=adv_weight,
+        mixture=mixture,
     )
     start = time.perf_counter()
     loop = GanLoop(model, loop_config, uniform_mix(banks, batch_size), plugins=plugins, dist=dist)

@@ -42,6 +42,10 @@ class StrategyConfig(BaseModel):
     model's 0.32), as in pretraining (``personalize.training.PRETRAIN_ADV_WEIGHT``)."""
     mix_weight: float = 1.0
     id_weight: float = 0.1
+    mixture: Literal["labels", "predicted"] = "labels"
+    """What mixes the sub-generators in training (``LoopConfig.mixture``): the target's
+    k-means labels, as Mix-StAGE trains, or the classifier's predictions (the behaviour
+    before issue 11, which averages the modes into a collapsed mean pose)."""
 
     def loop_config(self, **overrides) -> LoopConfig:
         """The shared loop's settings for this strategy."""
@@ -53,6 +57,7 @@ class StrategyConfig(BaseModel):
             adv_weight=self.adv_weight,
             mix_weight=self.mix_weight,
             id_weight=self.id_weight,
+            mixture=self.mixture,
             adv_ramp=0.0,  # the pretrained discriminator is reused: no ramp needed
         )
         return LoopConfig(**{**base, **overrides})

@@ -99,7 +99,8 @@ def _shift_through_head(gen, z_l, logits, target, steps, lr, frames) -> torch.Te
 
     That map is affine in z: Σ_m p_m (W_m z_m + b_m) = W (p ⊙ z) + Σ_m p_m b_m, with W the M
     sub-generators' output weights side by side and p ⊙ z each mode's channels scaled by its
-    probability. The L1 gradient is then p ⊙ Wᵀ sign(out − Y) / frames. These are the same
+    mixture weight (``Generator.mixture_weights``: H's softmax, or its one-hot argmax for a
+    ``hard`` mixture). The L1 gradient is then p ⊙ Wᵀ sign(out − Y) / frames. These are the same
     steps as autograd through ``head`` (tested to float rounding), on (B, P, T) tensors instead
     of (B, M, P, T) ones: several times faster on CPU, where these 100 steps per G step are
     most of DiffGAN's cost.
@@ -109,7 +110,7 @@ def _shift_through_head(gen, z_l, logits, target, steps, lr, frames) -> torch.Te
     per_mode = channels // m
     # (M·P, C, 1) grouped weights → W of shape (P, M·C): block m holds W_m.
     w = gen.output.weight.view(m, pose, per_mode).permute(1, 0, 2).reshape(pose, channels)
-    probs = torch.softmax(logits, dim=1)  # (B, M, T)
+    probs = gen.mixture_weights(logits)  # (B, M, T)
     p = probs.repeat_interleave(per_mode, dim=1)  # (B, M·C, T): each mode's channels
     bias = torch.einsum("mp,bmt->bpt", gen.output.bias.view(m, pose), probs)
     y_true = target.transpose(1, 2)  # (B, P, T)

@@ -155,12 +155,13 @@ def test_remembered_pseudo_targets_come_from_the_previous_generator(tiny_agent, 
     assert np.all(batch.speaker.numpy() == 1)
 
 
-def test_closed_form_shift_matches_autograd_through_the_head():
+@pytest.mark.parametrize("mixture", ["soft", "hard"])
+def test_closed_form_shift_matches_autograd_through_the_head(mixture):
     from personalize.model import GestureModel, preset_config
     from strategies.diffgan import optimize_shift
 
     torch.manual_seed(0)
-    model = GestureModel(preset_config("cpu"))
+    model = GestureModel(preset_config("cpu", mixture=mixture))
     gen, last = model.generator, len(model.generator.decoder) - 1
     z = torch.randn(6, gen.config.decoder_channels * gen.config.num_modes, 64)
     logits, target = torch.randn(6, gen.config.num_modes, 64), torch.randn(6, 64, 96)
@@ -171,6 +172,9 @@ def test_closed_form_shift_matches_autograd_through_the_head():
         with torch.no_grad():
             z_star -= 1.0 * grad
     fast = optimize_shift(model, z, logits, target, last, 100, 1.0)
-    # Float rounding can flip sign(out − Y) where out ≈ Y: a few elements drift by ~1e-4.
-    torch.testing.assert_close(fast, z_star.detach(), rtol=1e-3, atol=1e-3)
+    # Float rounding can flip sign(out − Y) where out ≈ Y: a few elements drift (by ~1e-4 with
+    # the soft mixture; a hard one puts each frame's full step on one mode, so up to ~1e-2).
+    diff = (fast - z_star.detach()).abs()
+    assert float((diff > 1e-3).float().mean()) < 1e-3
+    assert float(diff.max()) < 2e-2
     assert not torch.equal(fast, z)  # it moved

@@ -43,6 +43,11 @@ class ModelConfig(BaseModel):
     """Rows of the style-embedding table (grows as speakers are added)."""
     num_modes: int = 8
     """M: pose modes of the cluster classifier and sub-generators of the decoder."""
+    mixture: Literal["soft", "hard"] = "soft"
+    """How generation mixes the M sub-generators per frame: H's softmax (``soft``, the
+    default of configs saved before issue 11) or H's most likely mode alone (``hard``,
+    Mix-StAGE's inference and the presets' choice: a soft mixture of specialized
+    sub-generators averages their poses into a mean pose)."""
     decoder_channels: int = 16
     """Channels per sub-generator in each grouped decoder block."""
     decoder_blocks: int = 4
@@ -76,6 +81,7 @@ PRESETS: dict[str, dict] = {
         style_dim=8,
         num_modes=8,
         decoder_channels=16,
+        mixture="hard",
         noise_dim=16,
         disc_channels=[64, 128],
         style_encoder_channels=64,
@@ -88,6 +94,7 @@ PRESETS: dict[str, dict] = {
         style_dim=10,
         num_modes=8,
         decoder_channels=64,
+        mixture="hard",
         noise_dim=100,
         disc_channels=[256, 256],
         style_encoder_channels=256,

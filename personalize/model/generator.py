@@ -187,12 +187,40 @@ class Generator(nn.Module):
             z = block(z)
         return z
 
-    def head(self, z: torch.Tensor, mode_logits: torch.Tensor) -> torch.Tensor:
-        """Output layer and mode mixing: last decoder activation → ``(B, T, pose_dim)``."""
+    def mixture_weights(
+        self, mode_logits: torch.Tensor, modes: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``(B, M, T)`` per-frame weights of the M sub-generators.
+
+        From the cluster classifier H: its softmax (``config.mixture == "soft"``) or the one-hot
+        of its most likely mode (``"hard"``: each frame is one sub-generator's pose, Mix-StAGE's
+        inference). When ``modes`` (``(B, T)`` labels) is given, labelled frames take the one-hot
+        label instead, as Mix-StAGE trains (thesis appendix B.2.1: only the sub-generator of the
+        sample's cluster is updated); frames labelled ``-1`` keep H's weights.
+        """
+        m = self.config.num_modes
+        if self.config.mixture == "hard":
+            weights = F.one_hot(mode_logits.argmax(dim=1), m).to(mode_logits.dtype)
+            weights = weights.transpose(1, 2)
+        else:
+            weights = torch.softmax(mode_logits, dim=1)
+        if modes is not None:
+            labelled = modes >= 0
+            one_hot = F.one_hot(modes.clamp(min=0).long(), m).to(weights.dtype).transpose(1, 2)
+            weights = torch.where(labelled[:, None, :], one_hot, weights)
+        return weights
+
+    def head(
+        self, z: torch.Tensor, mode_logits: torch.Tensor, modes: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Output layer and mode mixing: last decoder activation → ``(B, T, pose_dim)``.
+
+        The M sub-generators' outputs are weighted per frame by :meth:`mixture_weights`.
+        """
         b, _, t = z.shape
         y = self.output(z).view(b, self.config.num_modes, self.config.pose_dim, t)
-        probs = torch.softmax(mode_logits, dim=1)[:, :, None, :]
-        return (y * probs).sum(dim=1).transpose(1, 2)
+        weights = self.mixture_weights(mode_logits, modes)
+        return (y * weights[:, :, None, :]).sum(dim=1).transpose(1, 2)
 
     def forward(
         self,
@@ -203,6 +231,7 @@ class Generator(nn.Module):
         frames: int | None = None,
         with_activations: bool = False,
         audio_features: torch.Tensor | None = None,
+        modes: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
         """Generate poses.
 
@@ -218,6 +247,8 @@ class Generator(nn.Module):
                 work on them.
             audio_features: precomputed :meth:`encode_audio` output for ``audio`` (skips the
                 audio encoder; only valid while the encoder does not change).
+            modes: ``(B, T)`` pose-mode labels that mix the sub-generators instead of the
+                classifier's probabilities (training with labels; see :meth:`head`).
 
         Returns:
             ``(B, T, pose_dim)`` z-normalized poses and ``(B, M, T)`` mode logits
@@ -229,7 +260,7 @@ class Generator(nn.Module):
         for block in self.decoder:
             z = block(z)
             activations.append(z)
-        poses = self.head(z, ctx.mode_logits)
+        poses = self.head(z, ctx.mode_logits, modes)
         if with_activations:
             return poses, ctx.mode_logits, activations
         return poses, ctx.mode_logits
