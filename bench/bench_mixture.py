@@ -44,8 +44,8 @@ def _generate(agent: Agent, windows, mixture: str, noise_std: float = 0.0) -> np
     speaker = torch.zeros(len(audio), dtype=torch.long)
     noise = None
     if noise_std > 0:
-        noise = torch.randn(len(audio), gen.config.noise_dim, generator=torch.Generator().manual_seed(0))
-        noise = noise * noise_std
+        seeded = torch.Generator().manual_seed(0)
+        noise = torch.randn(len(audio), gen.config.noise_dim, generator=seeded) * noise_std
     return agent.stats.decode(gen(audio, speaker, noise=noise)[0].numpy())
 
 
@@ -71,7 +71,8 @@ def main() -> None:
         print(f"pretrained with mixture={training!r} in {time.perf_counter() - start:.0f} s")
         for mixture, noise in (("soft", 0.0), ("hard", 0.0), ("soft", 1.0), ("soft", 2.0)):
             pred = _generate(agent, windows, mixture, noise)
-            label = f"  train {training}, generate {mixture}" + (f", noise {noise}" if noise else "")
+            label = f"  train {training}, generate {mixture}"
+            label += f", noise {noise}" if noise else ""
             print(f"{label:34s} {_scores(pred, windows, agent.stats)}")
 
 

@@ -274,6 +274,28 @@ def _test_data(data: Path, speaker: str, note: bool = False) -> Experience | Non
     return None
 
 
+def _train_data(data: Path, speaker: str, note: bool = False) -> Experience | None:
+    """``speaker``'s train split in a data folder or PATS root, for the baselines (None when
+    there is none: a folder of test clips alone)."""
+    from personalize.data.speaker_dir import load_speaker
+
+    where = None
+    if (data / "processed").is_dir() or (data / speaker / "train").is_dir():
+        try:
+            return load_speaker(data, speaker, "train")
+        except (DataError, UnknownSpeakerError) as error:
+            where = _one_line(str(error))
+    if note:
+        why = where or f"no {speaker}/train folder in {str(data)!r}"
+        err.print(f"note: no baselines for {speaker!r}: {why}", markup=False)
+    return None
+
+
+def _mean_scores(items: list[dict[str, float]]) -> dict[str, float]:
+    """Per-key mean of score dicts (over source speakers)."""
+    return {k: float(sum(d[k] for d in items) / len(items)) for k in items[0]}
+
+
 def _take_minutes(exp: Experience, minutes: float, seed: int) -> Experience:
     """A ``minutes`` subset of ``exp`` (0: all of it), with a hint when there is too little."""
     if minutes < 0 or not math.isfinite(minutes):
@@ -303,19 +325,47 @@ def _parse_settings(items: list[str] | None) -> dict[str, Any]:
     return settings
 
 
-def _scores_table(title: str, rows: dict[str, dict[str, float]]) -> Table:
-    table = Table(title=title, title_justify="left")
-    table.add_column("speaker")
-    for label in ("PCK ↑", "L1 ↓", "FID ↓", "W1 speed ↓"):
-        table.add_column(label, justify="right")
+_TABLE_COLUMNS = (
+    ("pck", "PCK ↑"), ("l1", "L1 ↓"), ("fid", "FID ↓"), ("w1_speed", "W1 ↓"), ("bc", "BC"),
+    ("diversity", "div"), ("grounding_pck", "gPCK ↑"), ("grounding_bc", "gBC ↑"),
+)  # fmt: skip
+"""Score-table columns: the SPEC 6 scores, then the motion scores (short headers, so that the
+table fits 80 columns; the caption spells them out)."""
+
+_TABLE_CAPTION = (
+    "W1: speed W1 distance; BC: beat consistency (best: the truth's); div: diversity ratio "
+    "(1: the truth's spread); gPCK, gBC: grounding gap, own speech minus another clip's"
+)
+
+_BASELINE_ROWS = ("median", "retrieval", "source", "truth")
+"""Baseline rows shown under a speaker (see personalize.baselines)."""
+
+
+def _scores_table(
+    title: str,
+    rows: dict[str, dict[str, float]],
+    baselines: dict[str, dict[str, dict[str, float]]] | None = None,
+) -> Table:
+    """One row per speaker (or model), each followed by its baselines' rows, dimmed.
+
+    Missing scores (older records, or a truth row's pose scores) show as '—'.
+    """
+    from rich import box
+
+    table = Table(
+        title=title, title_justify="left", caption=_TABLE_CAPTION, caption_justify="left",
+        box=box.SIMPLE_HEAD, pad_edge=False, show_edge=False,
+    )  # fmt: skip
+    table.add_column("speaker", no_wrap=True)
+    for _, label in _TABLE_COLUMNS:
+        table.add_column(label, justify="right", no_wrap=True)
     for name, s in rows.items():
-        table.add_row(
-            name,
-            _fmt(s.get("pck")),
-            _fmt(s.get("l1")),
-            _fmt(s.get("fid")),
-            _fmt(s.get("w1_speed")),
-        )
+        table.add_row(name, *(_fmt(s.get(key)) for key, _ in _TABLE_COLUMNS))
+        for which in _BASELINE_ROWS:
+            b = (baselines or {}).get(name, {}).get(which)
+            if b is not None:
+                cells = (_fmt(b.get(key)) for key, _ in _TABLE_COLUMNS)
+                table.add_row(f"  {which}", *cells, style="dim")
     return table
 
 
@@ -515,11 +565,12 @@ def pretrain(
         float,
         typer.Option(
             help="Minutes of each source speaker's audio features to keep (never poses), so "
-            "that cdiffgan rehearses the source speakers too (0: keep nothing).",
+            "that cdiffgan rehearses the source speakers too (all of them when a speaker has "
+            "less; 0: keep nothing, the published protocol).",
             min=0.0,
             rich_help_panel=_TRAIN,
         ),
-    ] = 0.0,
+    ] = 2.0,  # agent.SOURCE_KEEP_INPUTS_MINUTES (not imported: --help stays light)
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the result as JSON.", rich_help_panel=_OUT)
     ] = False,
@@ -556,6 +607,14 @@ def pretrain(
     )
     agent.save(agent_dir)
     result = agent.pretrain_result
+    baselines = {}
+    if validation:
+        from personalize.baselines import baseline_scores
+
+        with _spinner("scoring the baselines", not as_json):
+            pairs = zip(train, validation, strict=True)  # the same source speakers, in order
+            per_speaker = [baseline_scores(t, v, agent.stats) for t, v in pairs]
+        baselines = {row: _mean_scores([b[row] for b in per_speaker]) for row in per_speaker[0]}
     summary = {
         "agent": str(agent_dir),
         "version": agent.version,
@@ -565,6 +624,7 @@ def pretrain(
         "seconds": round(result.seconds, 2),
         "validation": result.validation,
         "mean_pose_baseline": result.baseline,
+        "baselines": baselines,
     }
     if as_json:
         _print_json(summary)
@@ -582,6 +642,7 @@ def pretrain(
                     "model": result.validation,
                     "mean pose (baseline)": result.baseline,
                 },
+                {"model": baselines},
             )
         )
 
@@ -700,7 +761,11 @@ def add_speaker(
         markup=False,
     )
     if report.metrics:
-        out.print(_scores_table("held-out slice of the new data", {name: report.metrics}))
+        out.print(
+            _scores_table(
+                "held-out slice of the new data", {name: report.metrics}, {name: report.baselines}
+            )
+        )
     out.print(f"memory kept for all speakers: {_bytes(report.memory_bytes)}", markup=False)
 
 
@@ -991,11 +1056,26 @@ def evaluate(
             rich_help_panel=_DATA,
         ),
     ] = None,
+    baselines: Annotated[
+        bool,
+        typer.Option(
+            "--baselines/--no-baselines",
+            help="Also score the median, retrieval and source baselines of each speaker; they "
+            "need its train split in --data (SPEAKER/train, or a PATS root).",
+            rich_help_panel=_OUT,
+        ),
+    ] = True,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the scores as JSON.", rich_help_panel=_OUT)
     ] = False,
 ) -> None:
-    """Score the agent on held-out test data (PCK, L1, FID, W1 speed/acceleration)."""
+    """Score the agent on held-out test data, beside the trivial baselines.
+
+    Scores: PCK, L1, FID, W1 speed/acceleration, beat consistency (BC), diversity ratio and
+    the grounding gaps. Under each speaker: its `median` pose and `retrieval` baselines (from
+    all of its train split in --data), the unadapted `source` model, and the BC of the real
+    poses (`truth`).
+    """
     from personalize.data.speaker_dir import list_speakers
 
     agent = _load(agent_dir)
@@ -1014,13 +1094,29 @@ def evaluate(
                     f"({', '.join(known)}); it has {', '.join(in_data) or 'no speaker folders'}"
                 )
     scores: dict[str, dict[str, float]] = {}
+    table: dict[str, dict[str, dict[str, float]]] = {}
     for name, exp in tests.items():
+        train = _train_data(data, name, note=not as_json) if baselines else None
         with _spinner(f"evaluating {name}", not as_json):
+            if train is not None:
+                try:
+                    rows = agent.evaluate(exp, speaker=name, baselines=train)
+                except DataError as error:  # e.g. no 64-frame window in the train split
+                    if not as_json:
+                        err.print(f"note: no baselines for {name!r}: {error}", markup=False)
+                else:
+                    scores[name] = rows.pop("model")
+                    table[name] = rows
+                    continue
             scores[name] = agent.evaluate(exp, speaker=name)
     if as_json:
-        _print_json({"agent": str(agent_dir), "version": agent.version, "scores": scores})
+        result = {"agent": str(agent_dir), "version": agent.version, "scores": scores}
+        if baselines:
+            result["baselines"] = table
+        _print_json(result)
         return
-    out.print(_scores_table(f"{agent_dir} — version {agent.version}, test data {data}", scores))
+    title = f"{agent_dir} — version {agent.version}, test data {data}"
+    out.print(_scores_table(title, scores, table))
 
 
 def _names(value: str | None, what: str) -> list[str] | None:

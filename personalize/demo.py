@@ -1,15 +1,18 @@
 """``personalize demo``: the main job on the embedded synthetic corpus (SPEC 9).
 
 1. Generate the seeded synthetic corpus (a source speaker and 4 target speakers).
-2. Pretrain the source model, or load it from the cache
-   (``$PERSONALIZE_CACHE``, default ``~/.cache/personalize``, one folder per
-   preset/seed/iterations written by :meth:`Agent.save` on the first run).
+2. Pretrain the source model, keeping 2 minutes of the source speaker's inputs (the product
+   default of :meth:`Agent.pretrain`, so that ``cdiffgan`` does not forget it), or load it
+   from the cache (``$PERSONALIZE_CACHE``, default ``~/.cache/personalize``, one folder per
+   preset/seed/iterations written by :meth:`Agent.save` on the first run; the cache records
+   the corpus, the iterations and the minutes kept, and a different setting pretrains anew).
 3. Learn the targets one after another, each from a 2-minute subset, with the best available
    strategy (``cdiffgan``, else ``replay``, else ``finetune``); after each step score every
-   speaker learned so far on its held-out test data.
-4. Write to the output folder: the agent, ``scores.json`` (the R matrices and continual
-   metrics), an animation of the last speaker next to the truth, a still frame of it, hand
-   heat maps (generated vs truth) and the forgetting curves.
+   speaker learned so far on its held-out test data, next to its ``median`` and ``retrieval``
+   baselines (:mod:`personalize.baselines`, from the speaker's 2-minute subset).
+4. Write to the output folder: the agent, ``scores.json`` (the R matrices, continual
+   metrics and baselines), an animation of the last speaker next to the truth, a still frame
+   of it, hand heat maps (generated vs truth) and the forgetting curves.
 """
 
 from __future__ import annotations
@@ -80,7 +83,9 @@ def choose_strategy(requested: str | None) -> tuple[str, str]:
     )
 
 
-def _cache_meta(corpus_sizes: dict[str, Any], preset: str, seed: int, iterations: int) -> dict:
+def _cache_meta(
+    corpus_sizes: dict[str, Any], preset: str, seed: int, iterations: int, keep_inputs: float
+) -> dict:
     from personalize import synthetic
 
     return {
@@ -88,6 +93,7 @@ def _cache_meta(corpus_sizes: dict[str, Any], preset: str, seed: int, iterations
         "preset": preset,
         "seed": seed,
         "iterations": iterations,
+        "keep_inputs_minutes": keep_inputs,
         "corpus": corpus_sizes,
         "generator_version": synthetic.GENERATOR_VERSION,
     }
@@ -130,17 +136,33 @@ def _matrix(rows: list[list[float]]) -> list[list[float | None]]:
 
 
 def _step_table(
-    step: int, names: list[str], r: dict[str, np.ndarray], source: str, source_scores: dict
+    step: int,
+    names: list[str],
+    r: dict[str, np.ndarray],
+    source: str,
+    source_scores: dict,
+    baselines: dict[str, dict],
 ) -> Table:
+    """Per-speaker PCK/FID after an experience, each beside its median/retrieval baselines."""
+    from rich import box
+
     table = Table(
-        title=f"after experience {step + 1}/{len(names)} ({names[step]})", title_justify="left"
+        title=f"after experience {step + 1}/{len(names)} ({names[step]})",
+        title_justify="left",
+        caption="median, retrieval: PCK of the speaker's baselines (personalize.baselines)",
+        caption_justify="left",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
+        show_edge=False,
     )
-    table.add_column("speaker")
-    table.add_column("learned at", justify="right")
-    table.add_column("PCK ↑", justify="right")
-    table.add_column("ΔPCK", justify="right")
-    table.add_column("FID ↓", justify="right")
-    table.add_column("ΔFID", justify="right")
+    table.add_column("speaker", no_wrap=True)
+    for label in ("learned", "PCK ↑", "ΔPCK", "median", "retrieval", "FID ↓", "ΔFID"):
+        table.add_column(label, justify="right", no_wrap=True)
+
+    def base(name: str, which: str) -> str:
+        value = baselines.get(name, {}).get(which, {}).get("pck")
+        return "—" if value is None else f"{value:.3f}"
+
     for j in range(step + 1):
         pck, fid = r["pck"][step, j], r["fid"][step, j]
         dp, df = pck - r["pck"][j, j], fid - r["fid"][j, j]
@@ -149,14 +171,18 @@ def _step_table(
             f"exp {j + 1}",
             f"{pck:.3f}",
             "" if j == step else f"{dp:+.3f}",
+            base(names[j], "median"),
+            base(names[j], "retrieval"),
             f"{fid:.1f}",
             "" if j == step else f"{df:+.1f}",
         )
     table.add_row(
-        f"[dim]{source} (source)[/dim]",
-        "pretrain",
+        f"[dim]{source}[/dim]",
+        "source",
         f"[dim]{source_scores['pck']:.3f}[/dim]",
         "",
+        f"[dim]{base(source, 'median')}[/dim]",
+        f"[dim]{base(source, 'retrieval')}[/dim]",
         f"[dim]{source_scores['fid']:.1f}[/dim]",
         "",
     )
@@ -254,7 +280,8 @@ def run_demo(
         UnknownStrategyError: an unknown ``strategy``.
     """
     from personalize import metrics, synthetic
-    from personalize.agent import Agent
+    from personalize.agent import SOURCE_KEEP_INPUTS_MINUTES, Agent
+    from personalize.baselines import baseline_scores
 
     console = console or Console(highlight=False)
     start = time.perf_counter()
@@ -291,7 +318,8 @@ def run_demo(
     say(f"{why}, {iterations} iterations per speaker")
 
     out.mkdir(parents=True, exist_ok=True)
-    meta = _cache_meta({**sizes, "seed": seed}, preset, seed, pretrain_iterations)
+    keep = SOURCE_KEEP_INPUTS_MINUTES  # the product default: the source is not forgotten
+    meta = _cache_meta({**sizes, "seed": seed}, preset, seed, pretrain_iterations, keep)
     cached_at = cache_dir(preset, seed, pretrain_iterations)
     agent = _load_cached(cached_at, meta) if cache else None
     if agent is not None:
@@ -307,6 +335,7 @@ def run_demo(
             validation=src.test,
             progress=f"pretraining the source model ({src.name})" if progress else False,
             license="synthetic data generated by personalize.synthetic",
+            keep_inputs_minutes=keep,
         )
         agent.save(agent_dir)
         note = ""
@@ -318,7 +347,12 @@ def run_demo(
             f"{time.perf_counter() - t0:.0f} s{note}"
         )
     base = agent.evaluate(src.test, speaker=src.name)
-    say(f"source model on held-out {src.name}: PCK {base['pck']:.3f}, FID {base['fid']:.1f}")
+    with console.status("scoring the baselines", spinner="dots"):
+        baselines = {src.name: baseline_scores(src.train, src.test, agent.stats)}
+    say(
+        f"source model on held-out {src.name}: PCK {base['pck']:.3f}, FID {base['fid']:.1f} "
+        f"(its median pose: PCK {baselines[src.name]['median']['pck']:.3f})"
+    )
 
     names = [t.name for t in corpus.targets]
     m = len(names)
@@ -341,6 +375,7 @@ def run_demo(
         )
         reports.append({k: v for k, v in report.to_dict().items() if k != "config"})
         with console.status("scoring held-out data", spinner="dots"):
+            baselines[target.name] = baseline_scores(exp, target.test, agent.stats, source=agent)
             for j in range(i + 1):
                 scores = agent.evaluate(corpus.targets[j].test, speaker=names[j])
                 for k in METRICS:
@@ -350,7 +385,7 @@ def run_demo(
             f"learned {target.name} from {exp.duration:.0f} s in {report.seconds:.0f} s "
             f"(version {report.version})"
         )
-        console.print(_step_table(i, names, r, src.name, source_rows[-1]))
+        console.print(_step_table(i, names, r, src.name, source_rows[-1], baselines))
 
     higher = {"pck": True}
     summary = {
@@ -374,6 +409,10 @@ def run_demo(
         "R_help": "R[metric][i][j]: the metric after experience i on the test data of speaker "
         "j (null: not learned yet)",
         "summary": summary,
+        "baselines": baselines,
+        "baselines_help": "per speaker: median (its median training pose), retrieval (the "
+        "training window nearest in speech), source (the pretrained model, for targets), truth "
+        "(motion scores of the real poses), on its test data; targets' from their subset",
         "reports": reports,
     }
     try:

@@ -178,6 +178,7 @@ def test_workflow_pretrain_add_speaker_generate_render_evaluate(data_dir, speech
     summary = json.loads(result.stdout)
     assert summary["iterations"] == 30 and summary["version"] == 1
     assert set(summary["validation"]) >= {"pck", "fid"}  # lec_cosmic/test exists
+    assert list(summary["baselines"]) == ["median", "retrieval", "truth"]
 
     again = invoke("pretrain", agent, "--data", data_dir, "--speaker", "lec_cosmic")
     assert again.exit_code == 1
@@ -188,12 +189,16 @@ def test_workflow_pretrain_add_speaker_generate_render_evaluate(data_dir, speech
     report = json.loads(result.stdout)
     assert report["speaker"] == "oliver" and report["version"] == 2
     assert report["iterations"] == 20 and report["strategy"] == "finetune"
+    assert list(report["baselines"]) == ["median", "retrieval", "source", "truth"]
 
     result = invoke("speakers", agent, "--json")
     assert result.exit_code == 0, result.output
     described = json.loads(result.stdout)
     assert [s["name"] for s in described["speakers"]] == ["lec_cosmic", "oliver"]
     assert described["version"] == 2
+    # the product default keeps up to 2 min of the source's inputs (here all of its 1 minute)
+    assert described["speakers"][0]["memory_kind"] == "inputs"
+    assert described["speakers"][0]["memory_bytes"] > 0
     assert invoke("speakers", agent).exit_code == 0
 
     npz, gif = tmp_path / "out" / "oliver.npz", tmp_path / "out" / "oliver.gif"
@@ -218,11 +223,24 @@ def test_workflow_pretrain_add_speaker_generate_render_evaluate(data_dir, speech
 
     result = invoke("evaluate", agent, "--data", data_dir, "--json")
     assert result.exit_code == 0, result.output
-    scores = json.loads(result.stdout)["scores"]
+    evaluated = json.loads(result.stdout)
+    scores = evaluated["scores"]
     assert set(scores) == {"lec_cosmic", "oliver"}  # maher is in the data but not learned
     assert 0 <= scores["oliver"]["pck"] <= 1 and scores["oliver"]["fid"] >= 0
+    assert {"bc", "diversity", "grounding_pck", "grounding_bc"} <= set(scores["oliver"])
+    baselines = evaluated["baselines"]  # from each speaker's train split in --data
+    assert set(baselines) == {"lec_cosmic", "oliver"}
+    assert list(baselines["oliver"]) == ["median", "retrieval", "source", "truth"]
+    assert set(baselines["oliver"]["median"]) == set(scores["oliver"])
+    table = invoke("evaluate", agent, "--data", data_dir)
+    assert table.exit_code == 0, table.output
+    for row in ("median", "retrieval", "source", "truth", "grounding"):
+        assert row in table.stdout
+    bare = invoke("evaluate", agent, "--data", data_dir, "--no-baselines", "--json")
+    assert "baselines" not in json.loads(bare.stdout)
     one = invoke("evaluate", agent, "--data", data_dir / "oliver" / "test", "--speaker", "oliver")
     assert one.exit_code == 0, one.output
+    assert "no baselines for 'oliver'" in one.stderr  # a folder of test clips: no train split
 
     result = invoke("history", agent, "--json")
     assert [v["action"] for v in json.loads(result.stdout)] == ["pretrain", "learn oliver"]
@@ -262,6 +280,18 @@ def test_benchmark_on_a_speaker_folder_data_dir(data_dir, tmp_path):
     bad = invoke("benchmark", "--out", out, "--data", data_dir, "--strategies", "finetune")
     assert bad.exit_code == 1
     assert_one_line_error(bad.stderr, "another configuration")
+
+
+def test_pretrain_keeps_the_agent_default_of_source_inputs():
+    import inspect
+
+    from personalize import Agent
+    from personalize.agent import SOURCE_KEEP_INPUTS_MINUTES
+    from personalize.cli import pretrain
+
+    cli_default = inspect.signature(pretrain).parameters["keep_inputs_minutes"].default
+    api_default = inspect.signature(Agent.pretrain).parameters["keep_inputs_minutes"].default
+    assert cli_default == api_default == SOURCE_KEEP_INPUTS_MINUTES == 2.0
 
 
 def test_add_speaker_from_a_clip_folder_and_replace(agent_dir, data_dir):
@@ -496,6 +526,8 @@ def test_demo_end_to_end_at_smoke_size(tmp_path):
     text = json.dumps(scores)
     for name in ("oliver", "maher", "chemistry", "ytch_prof"):
         assert name in text
+        assert {"median", "retrieval", "source"} <= set(scores["baselines"][name])
+    assert "median" in result.stdout and "retrieval" in result.stdout
     files = {p.suffix for p in out.rglob("*") if p.is_file()}
     assert {".gif", ".png", ".json"} <= files
     from personalize import Agent
