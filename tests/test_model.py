@@ -181,6 +181,56 @@ def test_run_decoder_and_head_reproduce_forward():
         torch.testing.assert_close(gen.head(gen.run_decoder(z, 3), ctx.mode_logits), poses)
 
 
+def _sub_generator_outputs(gen, audio, speaker) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each sub-generator's poses ``(B, M, T, 96)`` and the mode logits, computed by hand."""
+    ctx = gen.encode(audio, speaker)
+    z = gen.run_decoder(gen.decoder_input(ctx))
+    b, _, t = z.shape
+    y = gen.output(z).view(b, gen.config.num_modes, gen.config.pose_dim, t).transpose(2, 3)
+    return y, ctx.mode_logits
+
+
+def test_hard_mixture_outputs_the_most_likely_modes_sub_generator():
+    gen = _model(mixture="hard").generator
+    audio, speaker = _inputs(2)
+    with torch.no_grad():
+        poses, logits = gen(audio, speaker)
+        y, logits_by_hand = _sub_generator_outputs(gen, audio, speaker)
+    best = logits_by_hand.argmax(dim=1)  # (B, T)
+    expected = torch.gather(y, 1, best[:, None, :, None].expand(-1, 1, -1, y.shape[-1]))[:, 0]
+    torch.testing.assert_close(poses, expected)
+    torch.testing.assert_close(logits, logits_by_hand)
+
+
+def test_soft_mixture_is_the_softmax_weighted_sum_and_old_configs_load_soft():
+    assert ModelConfig().mixture == "soft"  # configs saved before the field existed
+    assert preset_config("cpu").mixture == "hard"
+    gen = _model(mixture="soft").generator
+    audio, speaker = _inputs(2)
+    with torch.no_grad():
+        poses, _ = gen(audio, speaker)
+        y, logits = _sub_generator_outputs(gen, audio, speaker)
+    expected = (y * torch.softmax(logits, dim=1)[..., None]).sum(dim=1)
+    torch.testing.assert_close(poses, expected)
+
+
+@pytest.mark.parametrize("mixture", ["soft", "hard"])
+def test_mode_labels_pick_the_labelled_sub_generator_and_minus_one_keeps_h(mixture):
+    gen = _model(mixture=mixture).generator
+    audio, speaker = _inputs(2)
+    modes = torch.randint(
+        0, gen.config.num_modes, (2, 64), generator=torch.Generator().manual_seed(1)
+    )
+    modes[1] = -1  # the second row (e.g. a pseudo target) keeps the classifier's mixture
+    with torch.no_grad():
+        labelled, _ = gen(audio, speaker, modes=modes)
+        free, _ = gen(audio, speaker)
+        y, _ = _sub_generator_outputs(gen, audio, speaker)
+    picked = torch.gather(y[:1], 1, modes[:1, None, :, None].expand(-1, 1, -1, y.shape[-1]))[:, 0]
+    torch.testing.assert_close(labelled[:1], picked)
+    torch.testing.assert_close(labelled[1:], free[1:])
+
+
 # -- pose modes ---------------------------------------------------------------------------
 
 

@@ -249,6 +249,31 @@ def test_uniform_mix_draws_from_every_bank(small_source):
     assert len(batch) == 64 and set(batch.speaker.tolist()) == {0, 1}
 
 
+@pytest.mark.parametrize("mixture", ["labels", "predicted"])
+def test_mixture_labels_reach_the_generator_for_real_rows_only(small_source, mixture):
+    model, bank = _fresh(small_source)
+    seen = {}
+
+    def spy(*args, **kwargs):
+        seen["modes"] = kwargs.get("modes")
+        return forward(*args, **kwargs)
+
+    forward = model.generator.forward
+    loop = GanLoop(model, LoopConfig(mixture=mixture), lambda loop: bank.all())
+    batch = bank.take(torch.arange(4))
+    batch.real[2:] = False  # e.g. remembered inputs with pseudo targets
+    model.generator.forward = spy
+    try:
+        loop.generate(batch, None)
+    finally:
+        del model.generator.forward
+    if mixture == "predicted":
+        assert seen["modes"] is None
+    else:
+        assert torch.equal(seen["modes"][:2], batch.modes[:2])
+        assert bool((seen["modes"][2:] == -1).all())
+
+
 def _fresh_stats(exp):
     from personalize.data.poses import PoseStats
 
