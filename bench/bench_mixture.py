@@ -4,8 +4,10 @@ Pretrains the default ``cpu`` source model on ``make_corpus(seed)``'s source spe
 the sub-generators mixed by the cluster classifier's predictions in training (the behaviour
 before issue 11) and by the k-means labels of the target frames (Mix-StAGE's training). Each
 model is scored on the source's held-out clips with generation mixing by H's softmax
-(``soft``), by H's most likely mode (``hard``), and with noise at generation. Prints PCK,
-diversity ratio, FID and beat consistency beside the median-pose and truth rows.
+(``soft``), by H's most likely mode (``hard``, with its one-hot weights averaged over 1, 3, 5
+or 9 frames), and with noise at generation. Prints PCK, diversity ratio, FID, the W1 distances
+of joint speed and acceleration (a per-frame mode switch shows up there as jitter) and beat
+consistency beside the median-pose and truth rows.
 
 Usage::
 
@@ -32,14 +34,19 @@ def _scores(pred: np.ndarray, windows, stats) -> str:
         f"PCK {metrics.pck(pred, windows.poses):.3f}  "
         f"diversity {metrics.diversity_ratio(pred, windows.poses):.2f}  "
         f"FID {metrics.fid(pred, windows.poses, stats=stats):6.1f}  "
+        f"W1 speed {metrics.w1_speed(pred, windows.poses):6.1f}  "
+        f"W1 accel {metrics.w1_acceleration(pred, windows.poses):6.0f}  "
         f"BC {metrics.beat_consistency_poses(pred, windows.audio):.3f}"
     )
 
 
 @torch.no_grad()
-def _generate(agent: Agent, windows, mixture: str, noise_std: float = 0.0) -> np.ndarray:
+def _generate(
+    agent: Agent, windows, mixture: str, noise_std: float = 0.0, smoothing: int = 1
+) -> np.ndarray:
     gen = agent.model.generator
-    gen.config = gen.config.model_copy(update={"mixture": mixture})
+    update = {"mixture": mixture, "mixture_smoothing": smoothing}
+    gen.config = gen.config.model_copy(update=update)
     audio = torch.from_numpy(np.ascontiguousarray(windows.audio))
     speaker = torch.zeros(len(audio), dtype=torch.long)
     noise = None
@@ -69,9 +76,12 @@ def main() -> None:
                                device="cpu", mixture=training)  # fmt: skip
         agent.model.eval()
         print(f"pretrained with mixture={training!r} in {time.perf_counter() - start:.0f} s")
-        for mixture, noise in (("soft", 0.0), ("hard", 0.0), ("soft", 1.0), ("soft", 2.0)):
-            pred = _generate(agent, windows, mixture, noise)
+        variants = (("soft", 0.0, 1), ("hard", 0.0, 1), ("hard", 0.0, 3), ("hard", 0.0, 5),
+                    ("hard", 0.0, 9), ("soft", 1.0, 1), ("soft", 2.0, 1))  # fmt: skip
+        for mixture, noise, smoothing in variants:
+            pred = _generate(agent, windows, mixture, noise, smoothing)
             label = f"  train {training}, generate {mixture}"
+            label += f" over {smoothing}" if smoothing > 1 else ""
             label += f", noise {noise}" if noise else ""
             print(f"{label:34s} {_scores(pred, windows, agent.stats)}")
 

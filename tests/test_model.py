@@ -191,7 +191,7 @@ def _sub_generator_outputs(gen, audio, speaker) -> tuple[torch.Tensor, torch.Ten
 
 
 def test_hard_mixture_outputs_the_most_likely_modes_sub_generator():
-    gen = _model(mixture="hard").generator
+    gen = _model(mixture="hard", mixture_smoothing=1).generator
     audio, speaker = _inputs(2)
     with torch.no_grad():
         poses, logits = gen(audio, speaker)
@@ -200,6 +200,18 @@ def test_hard_mixture_outputs_the_most_likely_modes_sub_generator():
     expected = torch.gather(y, 1, best[:, None, :, None].expand(-1, 1, -1, y.shape[-1]))[:, 0]
     torch.testing.assert_close(poses, expected)
     torch.testing.assert_close(logits, logits_by_hand)
+
+
+def test_hard_mixture_smoothing_is_a_moving_average_of_the_one_hot_weights():
+    gen = _model(mixture="hard", mixture_smoothing=5).generator
+    logits = torch.full((1, gen.config.num_modes, 20), -1.0)
+    logits[0, 2, :10] = 1.0  # mode 2 for ten frames, then mode 5
+    logits[0, 5, 10:] = 1.0
+    w = gen.mixture_weights(logits)
+    torch.testing.assert_close(w.sum(dim=1), torch.ones(1, 20))
+    assert float(w[0, 2, 7]) == 1.0 and float(w[0, 5, 12]) == 1.0  # far from the switch
+    torch.testing.assert_close(w[0, 2, 8:12], torch.tensor([0.8, 0.6, 0.4, 0.2]))
+    assert preset_config("cpu").mixture_smoothing == 5
 
 
 def test_soft_mixture_is_the_softmax_weighted_sum_and_old_configs_load_soft():

@@ -48,6 +48,9 @@ class ModelConfig(BaseModel):
     default of configs saved before issue 11) or H's most likely mode alone (``hard``,
     Mix-StAGE's inference and the presets' choice: a soft mixture of specialized
     sub-generators averages their poses into a mean pose)."""
+    mixture_smoothing: int = Field(1, ge=1, le=63)
+    """Frames over which a ``hard`` mixture's one-hot weights are averaged (1: none; the
+    presets use 5, a third of a second), so that mode switches cross-fade."""
     decoder_channels: int = 16
     """Channels per sub-generator in each grouped decoder block."""
     decoder_blocks: int = 4
@@ -82,6 +85,7 @@ PRESETS: dict[str, dict] = {
         num_modes=8,
         decoder_channels=16,
         mixture="hard",
+        mixture_smoothing=5,
         noise_dim=16,
         disc_channels=[64, 128],
         style_encoder_channels=64,
@@ -95,6 +99,7 @@ PRESETS: dict[str, dict] = {
         num_modes=8,
         decoder_channels=64,
         mixture="hard",
+        mixture_smoothing=5,
         noise_dim=100,
         disc_channels=[256, 256],
         style_encoder_channels=256,

@@ -194,14 +194,22 @@ class Generator(nn.Module):
 
         From the cluster classifier H: its softmax (``config.mixture == "soft"``) or the one-hot
         of its most likely mode (``"hard"``: each frame is one sub-generator's pose, Mix-StAGE's
-        inference). When ``modes`` (``(B, T)`` labels) is given, labelled frames take the one-hot
-        label instead, as Mix-StAGE trains (thesis appendix B.2.1: only the sub-generator of the
+        inference), averaged over ``config.mixture_smoothing`` frames so that a change of mode
+        cross-fades instead of jumping (a per-frame switch between specialized sub-generators
+        makes the motion jitter: W1 of joint speed 320 against 145 with 5 frames on the default
+        source, ``docs/model.md``). When ``modes`` (``(B, T)`` labels) is given, labelled frames
+        take the one-hot label instead, as Mix-StAGE trains (thesis appendix B.2.1: only the sub-generator of the
         sample's cluster is updated); frames labelled ``-1`` keep H's weights.
         """
         m = self.config.num_modes
         if self.config.mixture == "hard":
             weights = F.one_hot(mode_logits.argmax(dim=1), m).to(mode_logits.dtype)
             weights = weights.transpose(1, 2)
+            k = self.config.mixture_smoothing
+            if k > 1:  # cross-fade mode switches over k frames instead of jumping
+                weights = F.avg_pool1d(
+                    F.pad(weights, (k // 2, k - 1 - k // 2), mode="replicate"), k, stride=1
+                )
         else:
             weights = torch.softmax(mode_logits, dim=1)
         if modes is not None:
