@@ -198,8 +198,9 @@ class Generator(nn.Module):
         cross-fades instead of jumping (a per-frame switch between specialized sub-generators
         makes the motion jitter: W1 of joint speed 320 against 145 with 5 frames on the default
         source, ``docs/model.md``). When ``modes`` (``(B, T)`` labels) is given, labelled frames
-        take the one-hot label instead, as Mix-StAGE trains (thesis appendix B.2.1: only the sub-generator of the
-        sample's cluster is updated); frames labelled ``-1`` keep H's weights.
+        take the one-hot label instead, as Mix-StAGE trains (thesis appendix B.2.1: only the
+        sub-generator of the sample's cluster is updated); frames labelled ``-1`` keep H's
+        weights.
         """
         m = self.config.num_modes
         if self.config.mixture == "hard":
