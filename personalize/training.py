@@ -646,7 +646,11 @@ def pretrain(
     banks = [WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)]
     iterations = iterations if iterations is not None else PRETRAIN_ITERATIONS.get(preset, 4000)
     loop_config = LoopConfig(
-        iterations=iterations, batch_size=batch_size, lr=lr, seed=seed, adv_weight=adv_weight,
+        iterations=iterations,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        adv_weight=adv_weight,
         mixture=mixture,
     )
     start = time.perf_counter()
