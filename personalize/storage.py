@@ -113,6 +113,45 @@ def atomic_write(path: Path, data: bytes) -> None:
     _fsync_dir(path.parent)
 
 
+@contextmanager
+def atomic_directory(path: str | Path, *, replace: bool = False) -> Iterator[Path]:
+    """Build a directory under a temporary name and move it to ``path`` only when complete.
+
+    Yields a fresh temporary folder next to ``path`` (same filesystem, so the final move is
+    one rename). If the ``with`` body raises, the temporary folder is removed and ``path`` is
+    untouched; if it finishes, the folder is fsynced into place. The one helper for every
+    "write a whole folder or nothing" in the project (cached source models, corpora, the
+    benchmark's source agent).
+
+    Args:
+        path: where the finished folder goes.
+        replace: if True, an existing ``path`` is swapped out (and removed) after the new
+            folder is complete; if False, an existing ``path`` raises ``FileExistsError``
+            before anything is written.
+    """
+    import shutil
+
+    path = Path(path)
+    if path.exists() and not replace:
+        raise FileExistsError(f"{str(path)!r} already exists")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    try:
+        yield tmp
+        _fsync_dir(tmp)
+        if path.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
+            os.replace(path, old / path.name)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _fsync_dir(path.parent)
+
+
 def write_blob(root: Path, data: bytes) -> tuple[str, str]:
     """Store ``data`` content-addressed under ``blobs/``; returns (file name, sha256)."""
     digest = sha256_bytes(data)
