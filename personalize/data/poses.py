@@ -8,11 +8,13 @@ z-normalized with statistics of the source speaker's training data (:class:`Pose
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from personalize.errors import PoseError
+from personalize.errors import DataError, PoseError
 
 FPS = 15
 """Pose frame rate of the PATS layout, frames per second."""
@@ -154,6 +156,53 @@ def from_model_vector(vector: np.ndarray, fill: np.ndarray | None = None) -> np.
     out[..., MODEL_JOINTS, 0] = vec[..., :n]
     out[..., MODEL_JOINTS, 1] = vec[..., n:]
     return out
+
+
+def save_poses_file(
+    path: str | Path, poses: np.ndarray, fps: float = FPS, *, speaker: str | None = None
+) -> Path:
+    """Write poses to a ``.npz`` that :func:`~personalize.data.speaker_dir.load_poses_file` reads.
+
+    The archive holds ``poses`` ((T, 52, 2) float32), ``fps`` (an integer when the rate is a
+    whole number) and, when given, ``speaker``: the files ``personalize generate`` writes. The
+    file is replaced atomically (a temporary file, fsync, rename), so a reader never sees half
+    of it. At 15 fps the round trip is exact; at another rate the loader resamples to 15 fps.
+
+    Args:
+        path: the file to write; must end in ``.npz``. Missing parent folders are created.
+        poses: ``(T, 52, 2)`` or flat PATS ``(T, 104)`` poses, T >= 1, all finite.
+        fps: frame rate of ``poses`` in frames per second; default 15.
+        speaker: the speaker's name, stored under ``speaker`` (optional).
+
+    Returns:
+        the path written.
+
+    Raises:
+        DataError: ``path`` does not end in ``.npz``, or ``fps`` is not a positive number.
+        PoseError: a wrong shape, no frames, or NaN/inf values.
+    """
+    from personalize.storage import atomic_write  # not at the top: poses.py stays light
+
+    target = Path(path)
+    if target.suffix.lower() != ".npz":
+        raise DataError(f"pose file {str(target)!r} must end in .npz")
+    rate = float(fps)
+    if not (np.isfinite(rate) and rate > 0):
+        raise DataError(f"fps must be positive, got {fps}")
+    joints = as_joints(poses)
+    if joints.ndim != 3 or len(joints) == 0:
+        raise PoseError(f"poses have shape {np.shape(poses)}; expected (T, 52, 2) with T >= 1")
+    check_finite(joints)
+    arrays: dict[str, np.ndarray] = {
+        "poses": joints,
+        "fps": np.int64(rate) if rate.is_integer() else np.float64(rate),
+    }
+    if speaker is not None:
+        arrays["speaker"] = np.str_(speaker)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    atomic_write(target, buffer.getvalue())
+    return target
 
 
 @dataclass(frozen=True)
