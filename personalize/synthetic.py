@@ -33,6 +33,7 @@ Everything is a pure function of the seed. Example::
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import math
 import shutil
@@ -40,6 +41,7 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.signal import lfilter
@@ -1148,6 +1150,40 @@ def _make_corpus(
     return Corpus(source=speakers[0], targets=tuple(speakers[1:]), seed=seed)
 
 
+def corpus_checksum(corpus: Corpus) -> str:
+    """SHA-256 of a corpus's data: every speaker's style, clip names, features and poses.
+
+    Two corpora have the same checksum exactly when they hold the same speakers with the same
+    styles and bit-identical clips, in the same order. The tests pin it for small
+    configurations, so that a change that alters the generated data (which must bump
+    :data:`GENERATOR_VERSION`) cannot go unnoticed; the waveforms are not part of it (the
+    features are computed from them).
+
+    Args:
+        corpus: a :class:`Corpus`, e.g. from :func:`make_corpus`.
+
+    Returns:
+        the hex digest.
+    """
+    digest = hashlib.sha256()
+    for spk in corpus.speakers:
+        head = {"name": spk.name, "source": spk.train.source, "style": spk.style.to_dict()}
+        digest.update(json.dumps(head, sort_keys=True).encode())
+        for exp in (spk.train, spk.test):
+            for clip in exp.clips:
+                digest.update(clip.name.encode())
+                _hash_array(digest, clip.audio)
+                _hash_array(digest, clip.poses)
+    return digest.hexdigest()
+
+
+def _hash_array(digest: Any, array: np.ndarray) -> None:
+    """Feed an array's dtype, shape and bytes to a hashlib digest."""
+    array = np.ascontiguousarray(array)
+    digest.update(f"{array.dtype.str}{array.shape}".encode())
+    digest.update(array.tobytes())
+
+
 # --------------------------------------------------------------------------------------------
 # 6. Writing the corpus in the speaker-folder format of SPEC 9
 # --------------------------------------------------------------------------------------------
@@ -1256,6 +1292,7 @@ __all__ = [
     "Voice",
     "animate",
     "context_bins",
+    "corpus_checksum",
     "energy_envelope",
     "make_corpus",
     "make_style",

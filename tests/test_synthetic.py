@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 
 import numpy as np
 import pytest
@@ -14,11 +16,34 @@ from personalize.data.poses import FPS, LWRIST, RSHOULDER, RWRIST, SHOULDER_WIDT
 from personalize.errors import ConfigError, DataError, UnknownSpeakerError
 
 SMALL = dict(source_minutes=4.0, target_minutes=2.5, test_minutes=1.0)  # as conftest.TINY_CORPUS
+TINY = dict(source_minutes=0.5, target_minutes=0.5, test_minutes=0.5, num_targets=1)
+
+# Pinned checksums of generator version 2 (computed before synthetic.py became a package, so
+# they prove the split kept the data bit-identical). A change that alters them alters the data:
+# bump GENERATOR_VERSION and update them in the same commit.
+PINNED_GENERATOR_VERSION = 2
+SMALL_SHA256 = "f30cd20df4ecd07c05506792dafef7d599dbb7565ce4d987e6cf62ed7316f710"
+TINY_SEED1_SHA256 = "2cdb67ecb8d00f65f14c633940be8e5edeac5f2ec6116a3e731236d1287fccd1"
+SMALL_SOURCE_TEST_WAVES_SHA256 = "95c162d825ebbf6483021cba94a0805dae1e524113480b2db5379a516c4c2532"
+STYLES_SEED3_SHA256 = "84c11010179fd222921570c7cd7d29301617c77a8241196cf4be2e2ccb9d5fd1"
+SPEAKER_6_CLIP_SHA256 = "31f6ec46761ed46814754fbd72b281477efc51481ed0ff7229fdb48187a0ac07"
+# make_corpus(seed=0), the default corpus: about 20 s to generate, so checked only on request
+# (PERSONALIZE_CHECK_DEFAULT_CORPUS=1) to keep CI time flat.
+DEFAULT_SHA256 = "4dbad695c8c4746ea10946c8a27ce88aa192eb72d0cefac82e103b2f6a1d8041"
 
 
 @pytest.fixture(scope="module")
 def corpus() -> synthetic.Corpus:
     return synthetic.make_corpus(seed=0, **SMALL)
+
+
+def _sha256_of_arrays(*arrays: np.ndarray) -> str:
+    digest = hashlib.sha256()
+    for array in arrays:
+        array = np.ascontiguousarray(array)
+        digest.update(f"{array.dtype.str}{array.shape}".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 def _wrists(style: synthetic.SpeakerStyle) -> list[int]:
@@ -55,14 +80,58 @@ def test_same_seed_gives_identical_clips() -> None:
 
 
 def test_different_seed_gives_different_data(corpus: synthetic.Corpus) -> None:
-    tiny = dict(source_minutes=0.5, target_minutes=0.5, test_minutes=0.5, num_targets=1)
-    other = synthetic.make_corpus(seed=1, **tiny)
+    other = synthetic.make_corpus(seed=1, **TINY)
     assert other.seed == 1 and other.source.train.source == "synthetic:seed=1"
     a, b = corpus.source.train.clips[0], other.source.train.clips[0]
     assert a.audio.shape == b.audio.shape
     assert not np.allclose(a.audio, b.audio)
     assert not np.allclose(a.poses, b.poses)
     assert corpus.source.style.grounding != other.source.style.grounding
+
+
+def test_corpus_data_matches_the_pinned_checksums(corpus: synthetic.Corpus) -> None:
+    assert synthetic.GENERATOR_VERSION == PINNED_GENERATOR_VERSION, "update the pinned checksums"
+    assert synthetic.corpus_checksum(corpus) == SMALL_SHA256
+    assert synthetic.corpus_checksum(synthetic.make_corpus(seed=1, **TINY)) == TINY_SEED1_SHA256
+    waves = list(corpus.source.waveforms("test"))
+    assert _sha256_of_arrays(*waves) == SMALL_SOURCE_TEST_WAVES_SHA256
+    # Extra targets beyond the named ones get a random archetype: pin it too.
+    styles = synthetic.speaker_styles(seed=3, num_targets=6)
+    dumped = json.dumps([s.to_dict() for s in styles], sort_keys=True).encode()
+    assert hashlib.sha256(dumped).hexdigest() == STYLES_SEED3_SHA256
+    clip = synthetic.synthesize_clip(styles[-1], 8.0, (3, 1))
+    assert styles[-1].name == "speaker_6"
+    assert _sha256_of_arrays(clip.wave, clip.features, clip.poses) == SPEAKER_6_CLIP_SHA256
+
+
+def test_checksum_sees_every_change(corpus: synthetic.Corpus) -> None:
+    """One changed value, one reordered clip or one changed style changes the checksum."""
+    import dataclasses
+
+    spk = corpus.targets[0]
+    clips = list(spk.train.clips)
+    poses = clips[0].poses.copy()
+    poses[3, 7, 1] += np.float32(1e-3)
+    clips[0] = dataclasses.replace(clips[0], poses=poses)
+    changed = dataclasses.replace(spk, train=dataclasses.replace(spk.train, clips=tuple(clips)))
+    swapped = dataclasses.replace(
+        spk, train=dataclasses.replace(spk.train, clips=spk.train.clips[::-1])
+    )
+    restyled = dataclasses.replace(spk, style=dataclasses.replace(spk.style, lag_s=0.0))
+    sums = {synthetic.corpus_checksum(corpus)}
+    for other in (changed, swapped, restyled):
+        variant = dataclasses.replace(corpus, targets=(other, *corpus.targets[1:]))
+        sums.add(synthetic.corpus_checksum(variant))
+    assert len(sums) == 4
+
+
+@pytest.mark.skipif(
+    os.environ.get("PERSONALIZE_CHECK_DEFAULT_CORPUS") != "1",
+    reason="the default corpus takes ~20 s; set PERSONALIZE_CHECK_DEFAULT_CORPUS=1",
+)
+def test_default_corpus_matches_the_pinned_checksum() -> None:
+    corpus = synthetic.make_corpus(seed=0)
+    assert synthetic.corpus_checksum(corpus) == DEFAULT_SHA256
 
 
 def test_speaker_is_regenerated_identically(corpus: synthetic.Corpus) -> None:
