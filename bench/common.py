@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
@@ -11,40 +10,45 @@ import torch
 
 from personalize import Agent, synthetic
 from personalize.evaluation import evaluate_model
+from personalize.source_cache import SourceKey, cache_root, cached_source
 from personalize.training import LoopPlugin
-
-
-def cache_root() -> Path:
-    env = os.environ.get("PERSONALIZE_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "personalize"
 
 
 def default_source(seed: int = 0, iterations: int | None = None, verbose: bool = True) -> Agent:
     """The default source model (cpu preset, default schedule) on ``make_corpus(seed)``'s source.
 
-    Pretrained once and cached under ``$PERSONALIZE_CACHE/bench-source-v<G>-seed<N>-it<N>``,
-    ``G`` the corpus generator version (a new corpus never meets an old cached source).
+    Pretrained once and cached (:mod:`personalize.source_cache`) under
+    ``$PERSONALIZE_CACHE/bench-source-v<G>-seed<N>-it<N>``, ``G`` the corpus generator version
+    (a new corpus never meets an old cached source). Returns a private copy.
     """
     tag = "default" if iterations is None else str(iterations)
     path = cache_root() / f"bench-source-v{synthetic.GENERATOR_VERSION}-seed{seed}-it{tag}"
-    if (path / "manifest.json").is_file():
-        return _detached(Agent.load(path, device="cpu"))
-    corpus = synthetic.make_corpus(seed=seed)
-    start = time.perf_counter()
-    agent = Agent.pretrain(
-        corpus.source.train,
+    key = SourceKey(
+        corpus={"seed": seed},
+        generator_version=synthetic.GENERATOR_VERSION,
         iterations=iterations,
         seed=seed,
-        validation=corpus.source.test,
-        device="cpu",
-        keep_inputs_minutes=0,
-    )  # fmt: skip  (the benchmark's protocol)
-    if verbose:
-        print(f"pretrained the source model in {time.perf_counter() - start:.0f} s")
-    tmp = path.with_name(path.name + ".partial")
-    agent.save(tmp)
-    tmp.rename(path)
-    return _detached(Agent.load(path, device="cpu"))
+        keep_inputs_minutes=0,  # the benchmark's protocol
+    )
+
+    def pretrain() -> Agent:
+        corpus = synthetic.make_corpus(seed=seed)
+        start = time.perf_counter()
+        agent = Agent.pretrain(
+            corpus.source.train,
+            iterations=iterations,
+            seed=seed,
+            validation=corpus.source.test,
+            device="cpu",
+            keep_inputs_minutes=key.keep_inputs_minutes,
+        )
+        if verbose:
+            print(f"pretrained the source model in {time.perf_counter() - start:.0f} s")
+        return agent
+
+    # Folders cached before the key was recorded have none: their name says what they hold.
+    agent, _ = cached_source(path, key, pretrain, device="cpu", unkeyed=True)
+    return _detached(agent)
 
 
 def _detached(agent: Agent) -> Agent:
