@@ -31,6 +31,21 @@ DURATION_TOLERANCE_S = 0.25
 """Largest accepted gap between a clip's audio and pose durations, in seconds."""
 
 
+MAX_FEATURE_MAGNITUDE = 1e6
+"""Largest accepted absolute value of an audio feature. ``log_mel_400`` lies within about ±30;
+the bound is loose on purpose (callers may pass their own features) and only refuses values
+that would overflow the model's float32 arithmetic."""
+
+MAX_POSE_MAGNITUDE = 1e6
+"""Largest accepted absolute pose coordinate, in PATS pose units (shoulder width 167; the neck's
+absolute position is in pixels of frames up to a few thousand wide)."""
+
+
+def _check_count(name: str, value: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise DataError(f"{name} must be a positive whole number of frames, got {value!r}")
+
+
 def audio_span(audio: np.ndarray, start: int, length: int) -> np.ndarray:
     """Audio feature frames covering pose frames ``[start, start + length)``, edge-padded."""
     a0 = round(start * AUDIO_FPS / FPS)
@@ -66,9 +81,22 @@ class Clip:
             raise DataError(f"audio features have shape {audio.shape}{where}; expected (T_a, 64)")
         if not np.all(np.isfinite(audio)):
             raise DataError(f"audio features contain NaN/inf values{where}")
+        if audio.size and np.abs(audio).max() > MAX_FEATURE_MAGNITUDE:
+            raise DataError(
+                f"audio features reach {float(np.abs(audio).max()):.3g}{where}; log_mel_400 "
+                f"features lie within about ±30 (at most {MAX_FEATURE_MAGNITUDE:g} accepted)"
+            )
+        if poses.ndim != 3:
+            raise PoseError(f"poses{where} have shape {poses.shape}; expected (T, 52, 2)")
         check_finite(poses, what=f"poses{where}")
         if len(poses) == 0:
             raise PoseError(f"clip{where} has no pose frames")
+        if np.abs(poses).max() > MAX_POSE_MAGNITUDE:
+            raise PoseError(
+                f"poses{where} reach {float(np.abs(poses).max()):.3g} pose units; normalized "
+                f"PATS poses lie within a few hundred (at most {MAX_POSE_MAGNITUDE:g} accepted). "
+                "Normalize absolute keypoints with personalize.data.poses.normalize first"
+            )
         gap = abs(len(audio) / AUDIO_FPS - len(poses) / FPS)
         if gap > DURATION_TOLERANCE_S:
             raise DataError(
@@ -190,6 +218,8 @@ class Experience:
         )
 
     def _window_starts(self, length: int, hop: int) -> list[tuple[int, int]]:
+        _check_count("length", length)
+        _check_count("hop", hop)
         return [
             (ci, s)
             for ci, clip in enumerate(self.clips)
@@ -248,8 +278,13 @@ class Experience:
         Raises:
             DataError: if the experience holds fewer windows than asked for.
         """
-        if minutes <= 0:
-            raise DataError(f"minutes must be positive, got {minutes}")
+        if isinstance(minutes, bool) or not isinstance(minutes, int | float | np.number):
+            raise DataError(f"minutes must be a number, got {type(minutes).__name__}")
+        if not (np.isfinite(minutes) and minutes > 0):
+            raise DataError(f"minutes must be a finite positive number, got {minutes}")
+        _check_count("length", length)
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise DataError(f"seed must be a non-negative integer, got {seed!r}")
         # Whole windows that fit in the duration (floor): 2 min → 28, 0.5 → 7, 10 → 140.
         wanted = max(1, math.floor(minutes * 60 * FPS / length + 1e-6))
         chunks = self.chunks(length)

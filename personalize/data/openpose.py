@@ -43,6 +43,10 @@ RIGHT_HAND_JOINTS = range(31, 52)
 HAND_POINTS = 21
 
 
+MAX_FRAME_BYTES = 4 * 2**20
+"""Largest OpenPose frame file read (4 MiB; a real frame with many people is a few tens of kB)."""
+
+
 def _frame_key(path: Path) -> tuple:
     # Natural sort, so that frame_10 follows frame_9 even without zero padding.
     return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", path.name))
@@ -71,7 +75,13 @@ def openpose_files(path: str | Path) -> list[Path]:
 
 def _points(person: dict, key: str, count: int | tuple[int, ...], file: Path) -> np.ndarray | None:
     values = person.get(key)
-    if values is None or len(values) == 0:
+    if values is None:
+        return None
+    if not isinstance(values, list):
+        raise PoseError(
+            f"OpenPose file {str(file)!r}: {key} is {type(values).__name__}, not a list of numbers"
+        )
+    if not values:
         return None
     counts = (count,) if isinstance(count, int) else count
     try:
@@ -89,7 +99,17 @@ def _points(person: dict, key: str, count: int | tuple[int, ...], file: Path) ->
 def _read_frame(file: Path) -> tuple[np.ndarray, np.ndarray] | None:
     """Absolute ``(52, 2)`` keypoints and ``(52,)`` confidences of one file; None: no person."""
     try:
+        size = file.stat().st_size
+        if size > MAX_FRAME_BYTES:
+            raise PoseError(
+                f"OpenPose file {str(file)!r} is {size} bytes; one frame's JSON is at most "
+                f"{MAX_FRAME_BYTES} bytes"
+            )
         doc = json.loads(file.read_text(encoding="utf-8"))
+    except RecursionError:
+        raise PoseError(
+            f"OpenPose file {str(file)!r} is JSON nested too deeply to be a frame"
+        ) from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise PoseError(
             f"OpenPose file {str(file)!r} is not valid JSON ({err}); re-export or delete it"

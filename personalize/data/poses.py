@@ -86,7 +86,7 @@ def check_finite(poses: np.ndarray, what: str = "poses") -> None:
     arr = np.asarray(poses)
     bad = ~np.isfinite(arr)
     if bad.any():
-        frame = int(np.argwhere(bad)[0][0])
+        frame = int(np.argwhere(bad.reshape(len(bad), -1) if bad.ndim else bad[None])[0][0])
         raise PoseError(
             f"{what} contain {int(bad.sum())} NaN/inf values (first in frame {frame}); "
             "interpolate or drop those frames before use"

@@ -38,17 +38,41 @@ SPLIT_NAMES = ("train", "test", "dev")
 """Folder names that mark a split folder inside a speaker folder."""
 
 
+MAX_POSE_FRAMES = 6 * 3600 * FPS
+"""Most pose frames one clip may have after resampling (6 hours at 15 fps, 135 MB of float32).
+
+A bound, so that a corrupt ``fps`` (say 1e-9) is refused instead of asking for terabytes."""
+
+
 def resample_poses(poses: np.ndarray, fps: float, target_fps: float = FPS) -> np.ndarray:
     """Resample ``(T, 52, 2)`` poses from ``fps`` to ``target_fps`` by linear interpolation.
 
     The clip keeps its duration: ``round(T * target_fps / fps)`` frames are sampled at
     ``k / target_fps`` seconds; samples past the last frame take its value.
+
+    Raises:
+        PoseError: poses of the wrong shape.
+        DataError: a frame rate that is not a finite positive number, or a result longer than
+            :data:`MAX_POSE_FRAMES`.
     """
     joints = as_joints(poses)
+    for name, rate in (("fps", fps), ("target_fps", target_fps)):
+        if isinstance(rate, bool) or not isinstance(rate, int | float | np.number):
+            raise DataError(f"{name} must be a number, got {type(rate).__name__}")
+        if not (np.isfinite(rate) and rate > 0):
+            raise DataError(f"{name} must be a finite positive frame rate, got {rate}")
     if fps == target_fps or len(joints) == 0:
         return joints
-    n_out = max(1, round(len(joints) * target_fps / fps))
-    src = np.arange(n_out) * (fps / target_fps)
+    ratio = float(target_fps) / float(fps)
+    step = float(fps) / float(target_fps)
+    if not (np.isfinite(ratio) and np.isfinite(step)) or len(joints) * ratio > MAX_POSE_FRAMES:
+        raise DataError(
+            f"resampling {len(joints)} frames from {fps} to {target_fps} fps gives more than "
+            f"{MAX_POSE_FRAMES} frames ({MAX_POSE_FRAMES // (3600 * FPS)} h); is the frame "
+            "rate right?"
+        )
+    n_out = max(1, round(len(joints) * ratio))
+    src = np.arange(n_out) * step
     i0 = np.clip(np.floor(src).astype(int), 0, len(joints) - 1)
     i1 = np.minimum(i0 + 1, len(joints) - 1)
     w = np.clip(src - i0, 0.0, 1.0)[:, None, None]
@@ -86,6 +110,8 @@ def load_poses_file(path: str | Path, *, fps: float | None = None) -> np.ndarray
         PoseError: a wrong shape, no frames, or NaN/inf values (the file is named).
     """
     p = Path(path)
+    if p.is_dir():
+        raise DataError(f"pose file {str(p)!r} is a folder, not a file")
     if not p.is_file():
         raise DataError(f"pose file {str(p)!r} does not exist")
     if p.suffix.lower() not in POSE_SUFFIXES:

@@ -6,7 +6,7 @@ here, it is saved as JSON next to the weights, and loading rebuilds the model fr
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -15,6 +15,17 @@ from personalize.data.poses import MODEL_DIM
 from personalize.errors import ConfigError
 
 CONFIG_VERSION = 1
+
+MAX_WIDTH = 1024
+"""Largest channel count or feature size a config may ask for (the paper preset uses 256).
+
+Configs are read from agent manifests on disk, so every size is bounded before a model is
+built: a corrupt or hostile manifest is refused instead of allocating hundreds of gigabytes."""
+
+MAX_SPEAKERS = 10_000
+"""Most rows a style table may have."""
+
+Width = Annotated[int, Field(ge=1, le=MAX_WIDTH)]
 
 
 class ModelConfig(BaseModel):
@@ -28,20 +39,22 @@ class ModelConfig(BaseModel):
 
     format_version: int = CONFIG_VERSION
     preset: str = "custom"
-    pose_dim: int = MODEL_DIM
-    window: int = WINDOW
-    audio_window: int = AUDIO_WINDOW
-    n_mels: int = 64
-    audio_channels: list[int] = Field(default_factory=lambda: [16, 32, 64])
+    pose_dim: int = Field(MODEL_DIM, ge=1, le=MAX_WIDTH)
+    window: int = Field(WINDOW, ge=2, le=MAX_WIDTH)
+    audio_window: int = Field(AUDIO_WINDOW, ge=2, le=16 * MAX_WIDTH)
+    n_mels: int = Field(64, ge=1, le=MAX_WIDTH)
+    audio_channels: list[Width] = Field(
+        default_factory=lambda: [16, 32, 64], min_length=1, max_length=8
+    )
     """Channels of the 2D audio-encoder blocks; each block halves time and mel axes."""
-    hidden: int = 64
+    hidden: Width = 64
     """Channels of the U-Net and of the encoder output."""
-    unet_levels: int = 3
+    unet_levels: int = Field(3, ge=1, le=10)
     """Down/up levels of the 1D U-Net; the window must be divisible by 2**levels."""
-    style_dim: int = 8
-    num_speakers: int = 1
+    style_dim: int = Field(8, ge=1, le=MAX_WIDTH)
+    num_speakers: int = Field(1, ge=1, le=MAX_SPEAKERS)
     """Rows of the style-embedding table (grows as speakers are added)."""
-    num_modes: int = 8
+    num_modes: int = Field(8, ge=1, le=256)
     """M: pose modes of the cluster classifier and sub-generators of the decoder."""
     mixture: Literal["soft", "hard"] = "soft"
     """How generation mixes the M sub-generators per frame: H's softmax (``soft``, the
@@ -51,15 +64,17 @@ class ModelConfig(BaseModel):
     mixture_smoothing: int = Field(1, ge=1, le=63)
     """Frames over which a ``hard`` mixture's one-hot weights are averaged (1: none; the
     presets use 5, a third of a second), so that mode switches cross-fade."""
-    decoder_channels: int = 16
+    decoder_channels: Width = 16
     """Channels per sub-generator in each grouped decoder block."""
-    decoder_blocks: int = 4
-    text_dim: int = 0
+    decoder_blocks: int = Field(4, ge=1, le=32)
+    text_dim: int = Field(0, ge=0, le=MAX_WIDTH)
     """Size of optional frame-aligned text features (0: audio only)."""
-    noise_dim: int = 16
+    noise_dim: int = Field(16, ge=0, le=MAX_WIDTH)
     """Size of the per-window noise input (MineGAN mines it)."""
-    disc_channels: list[int] = Field(default_factory=lambda: [64, 128])
-    style_encoder_channels: int = 64
+    disc_channels: list[Width] = Field(
+        default_factory=lambda: [64, 128], min_length=1, max_length=8
+    )
+    style_encoder_channels: Width = 64
     kind: Literal["gesture-gan"] = "gesture-gan"
 
     @field_validator("unet_levels")
