@@ -43,3 +43,11 @@ class UnknownStrategyError(PersonalizeError, KeyError):
 
 class AgentStorageError(PersonalizeError, OSError):
     """An agent directory that is missing, corrupt, locked or of an unsupported format."""
+
+
+class DivergenceError(PersonalizeError, FloatingPointError):
+    """A model or a training run that produced NaN or infinite values.
+
+    Raised when a learning run's losses or weights stop being finite (nothing is committed) and
+    when a model generates non-finite poses (nothing is returned or written).
+    """

@@ -8,7 +8,7 @@ import torch
 from personalize.data.audio import AUDIO_FPS
 from personalize.data.experience import Windows
 from personalize.data.poses import FPS, PoseStats
-from personalize.errors import AudioError
+from personalize.errors import AudioError, DivergenceError
 from personalize.model import GestureModel
 
 CHUNK_BATCH = 64
@@ -31,6 +31,9 @@ def generate_windows(
     """z-normalized poses ``(N, 64, 96)`` for ``(N, 427, 64)`` aligned audio windows.
 
     ``generator`` replaces ``model.generator`` (e.g. seen through a speaker's adapter).
+
+    Raises:
+        DivergenceError: if the output holds NaN or infinite values (a diverged model).
     """
     gen = generator if generator is not None else model.generator
     device = model.device
@@ -40,7 +43,15 @@ def generate_windows(
         t = None if text is None else torch.from_numpy(text[i : i + CHUNK_BATCH]).float().to(device)
         s = torch.full((len(a),), speaker_row, dtype=torch.long, device=device)
         outs.append(gen(a, s, t)[0].cpu().numpy())
-    return np.concatenate(outs)
+    z = np.concatenate(outs)
+    if not np.isfinite(z).all():
+        # A diverged model must never hand NaN poses to a caller (or a file): refuse instead.
+        raise DivergenceError(
+            f"the generator produced {int((~np.isfinite(z)).sum())} NaN/inf values for speaker "
+            f"row {speaker_row}; its weights have diverged. Roll the agent back to an earlier "
+            "version (personalize rollback) or learn the speaker again"
+        )
+    return z
 
 
 def generate_for_windows(
