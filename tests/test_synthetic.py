@@ -152,6 +152,28 @@ def test_make_corpus_is_cached_and_read_only(corpus: synthetic.Corpus) -> None:
         clip.poses[0, 0, 0] = 0.0
 
 
+def test_corpus_cache_is_explicit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """cache=False bypasses the cache; clear_corpus_cache empties it (on a private cache here,
+    so that the other test modules keep their cached corpora)."""
+    import functools
+
+    from personalize.synthetic import corpus as corpus_module
+
+    private = functools.lru_cache(maxsize=synthetic.CORPUS_CACHE_SIZE)(
+        corpus_module._generate_corpus
+    )
+    monkeypatch.setattr(corpus_module, "_cached_corpus", private)
+    cached = synthetic.make_corpus(seed=1, **TINY)
+    assert synthetic.make_corpus(seed=1, **TINY) is cached
+    fresh = synthetic.make_corpus(seed=1, **TINY, cache=False)
+    assert fresh is not cached and private.cache_info().currsize == 1
+    assert synthetic.corpus_checksum(fresh) == synthetic.corpus_checksum(cached)
+    assert not fresh.source.train.clips[0].poses.flags.writeable
+    synthetic.clear_corpus_cache()
+    assert private.cache_info().currsize == 0
+    assert synthetic.make_corpus(seed=1, **TINY) is not cached
+
+
 # -- sizes and layout --------------------------------------------------------------------------
 
 
@@ -349,3 +371,18 @@ def test_write_corpus_writes_the_speaker_folder_format(corpus, tmp_path) -> None
         synthetic.write_corpus(corpus, out)
     assert synthetic.write_corpus(corpus, out, overwrite=True) == out
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folder left
+
+
+def test_failed_write_leaves_the_old_folder(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tiny = synthetic.make_corpus(seed=1, **TINY)
+    out = synthetic.write_corpus(tiny, tmp_path / "synth")
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", fail)
+    with pytest.raises(OSError, match="disk full"):
+        synthetic.write_corpus(tiny, out, overwrite=True)
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+    assert [p.name for p in tmp_path.iterdir()] == ["synth"]  # no temp folder left

@@ -44,10 +44,12 @@ call :func:`clear_corpus_cache` to free the memory.
 
 from personalize.synthetic.body import FOREARM, UPPER_ARM, animate, skeleton
 from personalize.synthetic.corpus import (
+    CORPUS_CACHE_SIZE,
     ClipSpec,
     Corpus,
     SpeakerData,
     SynthClip,
+    clear_corpus_cache,
     corpus_checksum,
     make_corpus,
     synthesize_clip,
@@ -78,6 +80,7 @@ from personalize.synthetic.styles import (
 
 __all__ = [
     "ARMS",
+    "CORPUS_CACHE_SIZE",
     "FOREARM",
     "FORMAT_VERSION",
     "GENERATOR_VERSION",
@@ -97,6 +100,7 @@ __all__ = [
     "SynthClip",
     "Voice",
     "animate",
+    "clear_corpus_cache",
     "context_bins",
     "corpus_checksum",
     "energy_envelope",

@@ -264,6 +264,10 @@ def _check_sizes(**sizes: float) -> None:
         )
 
 
+CORPUS_CACHE_SIZE = 4
+"""How many corpora :func:`make_corpus` keeps in memory (least recently used dropped first)."""
+
+
 def make_corpus(
     seed: int = 0,
     *,
@@ -272,8 +276,17 @@ def make_corpus(
     test_minutes: float = 2.5,
     num_targets: int = 4,
     clip_seconds: float = 30.0,
+    cache: bool = True,
 ) -> Corpus:
-    """Generate the synthetic corpus (cached in-process: repeated calls are free).
+    """Generate the synthetic corpus, by default through an in-process cache.
+
+    Generating the default corpus takes seconds (about 20 s on one core), and the tests,
+    benchmarks and CLI commands of one process ask for the same few corpora again and again.
+    So, with ``cache=True`` (the default), the last :data:`CORPUS_CACHE_SIZE` corpora are kept
+    in memory, keyed by these arguments, and a repeated call returns the same object. The
+    default corpus takes about 150 MB of memory; free the cache with
+    :func:`clear_corpus_cache`, or pass ``cache=False`` to generate a private copy that is not
+    stored (bit-identical to the cached one).
 
     Args:
         seed: corpus seed; the same seed gives bit-identical data.
@@ -284,9 +297,10 @@ def make_corpus(
         num_targets: number of target speakers (default 4: oliver, maher, chemistry,
             ytch_prof).
         clip_seconds: approximate length of each clip, seconds (default 30).
+        cache: look the corpus up in (and add it to) the in-process cache; default True.
 
     Returns:
-        a :class:`Corpus`. Its arrays are read-only (they are shared by the cache).
+        a :class:`Corpus`. Its arrays are read-only (a cached corpus is shared by every caller).
 
     Raises:
         ConfigError: on a non-positive size or clips shorter than one 64-frame window.
@@ -295,14 +309,19 @@ def make_corpus(
         source_minutes=source_minutes, target_minutes=target_minutes,
         test_minutes=test_minutes, clip_seconds=clip_seconds,
     )  # fmt: skip
-    return _make_corpus(
+    key = (
         int(seed), float(source_minutes), float(target_minutes), float(test_minutes),
         int(num_targets), float(clip_seconds),
     )  # fmt: skip
+    return _cached_corpus(*key) if cache else _generate_corpus(*key)
 
 
-@functools.lru_cache(maxsize=4)
-def _make_corpus(
+def clear_corpus_cache() -> None:
+    """Drop every corpus :func:`make_corpus` keeps in memory (the next call regenerates)."""
+    _cached_corpus.cache_clear()
+
+
+def _generate_corpus(
     seed: int, source_m: float, target_m: float, test_m: float, num_targets: int, clip_s: float
 ) -> Corpus:
     styles = speaker_styles(seed, num_targets)
@@ -314,6 +333,10 @@ def _make_corpus(
         for i, style in enumerate(styles)
     ]  # fmt: skip
     return Corpus(source=speakers[0], targets=tuple(speakers[1:]), seed=seed)
+
+
+_cached_corpus = functools.lru_cache(maxsize=CORPUS_CACHE_SIZE)(_generate_corpus)
+"""The cache behind :func:`make_corpus` (``functools.lru_cache`` of :func:`_generate_corpus`)."""
 
 
 def corpus_checksum(corpus: Corpus) -> str:

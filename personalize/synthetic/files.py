@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +10,7 @@ import numpy as np
 from personalize.data.audio import SAMPLE_RATE
 from personalize.data.poses import FPS
 from personalize.errors import ConfigError, DataError
+from personalize.storage import atomic_directory
 from personalize.synthetic.corpus import Corpus, make_corpus
 from personalize.synthetic.styles import GENERATOR_VERSION
 
@@ -30,8 +29,9 @@ def write_corpus(
 
     Each ``.wav`` is 16 kHz mono 32-bit float (so its features read back bit-identical), each
     ``.npz`` holds ``poses`` ((T, 52, 2) float32) and ``fps`` (15). ``corpus.json`` records the
-    seed, sizes and every speaker's style. The folder is written next to ``out_dir`` and renamed
-    into place, so a failed write leaves nothing half-done.
+    seed, sizes and every speaker's style. The folder is built next to ``out_dir`` and renamed
+    into place by :func:`personalize.storage.atomic_directory`, so a failed write leaves
+    nothing half-done (and an existing ``out_dir`` untouched).
 
     Args:
         corpus: a :class:`Corpus`, or a seed to generate one with ``sizes``.
@@ -61,9 +61,7 @@ def write_corpus(
         corpus = make_corpus(int(corpus), **sizes)
     else:
         raise ConfigError(f"corpus must be a Corpus or an int seed, got {type(corpus).__name__}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with atomic_directory(out, replace=True) as tmp:
         meta_speakers = {}
         for spk in corpus.speakers:
             for split, exp in (("train", spk.train), ("test", spk.test)):
@@ -91,13 +89,4 @@ def write_corpus(
             "speakers": meta_speakers,
         }
         (tmp / "corpus.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-        if out.exists():
-            if out.is_dir():
-                shutil.rmtree(out)
-            else:
-                out.unlink()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
