@@ -2,29 +2,31 @@
 
 An agent owns the model (generator, discriminator, style encoder), the pose statistics, the
 speaker registry, what each strategy kept of earlier speakers, and a version history. Every
-change (pretraining, learning or forgetting a speaker, a rollback) makes a new version; the old
-ones stay loadable. An agent bound to a directory commits each version to disk atomically under
-the directory's lock, so a crash or kill mid-learning leaves the previous version intact.
+change (pretraining, learning, importing or forgetting a speaker, a rollback) makes a new
+version; the old ones stay loadable. An agent bound to a directory commits each version to disk
+atomically under the directory's lock, so a crash or kill mid-learning leaves the previous
+version intact.
+
+This module holds the Agent and learning. The version history (snapshots, commits, restores)
+is :mod:`personalize.versioning`; the speaker-pack format and the adapter-speaker methods are
+:mod:`personalize.packs`.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, overload
+from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
-from safetensors.torch import load as load_safetensors
-from safetensors.torch import save as save_safetensors
 
-from personalize import __version__
 from personalize.baselines import baseline_scores
 from personalize.data.audio import audio_features
 from personalize.data.experience import Experience
@@ -32,21 +34,15 @@ from personalize.data.poses import PoseStats
 from personalize.errors import AgentStorageError, ConfigError, DataError, PersonalizeError
 from personalize.evaluation import evaluate_model
 from personalize.inference import generate_sequence
-from personalize.model import GestureModel, ModelConfig, default_device
-from personalize.model.adapters import AdaptedGenerator, SpeakerAdapter, base_fingerprint
+from personalize.model import GestureModel
+from personalize.model.adapters import AdaptedGenerator
+from personalize.packs import SpeakerCard, SpeakerPacksMixin, read_pack
 from personalize.registry import Registry, SpeakerRecord, validate_speaker_name
-from personalize.storage import (
-    BLOBS,
-    Manifest,
-    VersionRecord,
-    agent_lock,
-    read_blob,
-    read_manifest,
-    sha256_bytes,
-    write_blob,
-    write_manifest,
-)
 from personalize.training import LoopPlugin
+from personalize.versioning import AgentState, VersionStore, model_from
+
+if TYPE_CHECKING:  # pragma: no cover
+    from personalize.training import PretrainResult
 
 
 @dataclass
@@ -74,77 +70,6 @@ class LearningReport:
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (without the per-step history)."""
         return {k: v for k, v in self.__dict__.items() if k != "history"}
-
-
-def _tensor_bytes(tensors: dict[str, torch.Tensor | np.ndarray]) -> bytes:
-    as_torch = {
-        k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
-        .detach()
-        .cpu()
-        .contiguous()
-        for k, v in tensors.items()
-    }
-    return save_safetensors(as_torch)
-
-
-def _read_tensors(data: bytes, what: str) -> dict[str, torch.Tensor]:
-    try:
-        return load_safetensors(data)
-    except Exception as err:  # noqa: BLE001 - safetensors raises several types
-        raise AgentStorageError(f"{what} is not a valid safetensors file: {err}") from None
-
-
-class SpeakerCard(BaseModel):
-    """The JSON card of a speaker pack."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    format: str = "personalize-speaker-pack"
-    format_version: int = 1
-    speaker: str
-    base_fingerprint: str
-    rank: int
-    blocks: list[str]
-    alpha: float
-    data_seconds: float = 0.0
-    metrics: dict[str, float] = Field(default_factory=dict)
-    license: str = ""
-    data_source: str = ""
-    learned_at: str = ""
-    strategy_config: dict[str, Any] = Field(default_factory=dict)
-
-
-def read_pack(path: str | Path) -> tuple[SpeakerCard, dict[str, torch.Tensor]]:
-    """The card and tensors of a speaker pack (never unpickles).
-
-    Raises:
-        AgentStorageError: for a missing, corrupt or foreign file.
-    """
-    from safetensors import safe_open
-
-    path = Path(path)
-    if not path.is_file():
-        raise AgentStorageError(f"speaker pack {str(path)!r} does not exist")
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-    except Exception as err:  # noqa: BLE001 - safetensors raises several types
-        raise AgentStorageError(f"{path} is not a safetensors speaker pack: {err}") from None
-    if "personalize.card" not in meta:
-        raise AgentStorageError(f"{path} has no speaker card; it is not a personalize pack")
-    try:
-        card = SpeakerCard.model_validate_json(meta["personalize.card"])
-    except ValueError as err:
-        raise AgentStorageError(f"{path} has an invalid speaker card: {err}") from None
-    return card, tensors
-
-
-def _adapter_from(generator, record, tensors):
-    cfg = record.strategy_config
-    return SpeakerAdapter.from_tensors(
-        generator, record.row, tensors, int(cfg["rank"]), list(cfg["blocks"]), float(cfg["alpha"])
-    ).eval()
 
 
 def _loss_summary(history: list[dict[str, float]]) -> dict[str, float]:
@@ -176,12 +101,18 @@ def source_inputs_memory(experience: Experience, row: int, minutes: float, seed:
     return SpeakerMemory.of_experience(experience.speaker, row, "inputs", experience)
 
 
-class Agent:
+class Agent(SpeakerPacksMixin):
     """A personalized co-speech gesture generator.
 
     Create one with :meth:`pretrain` or :meth:`load`; teach it speakers with
-    :meth:`learn_speaker`; make poses with :meth:`generate`.
+    :meth:`learn_speaker`; make poses with :meth:`generate`. Adapter speakers move between
+    agents as packs (``export_speaker``, ``import_speaker(s)``, ``blend_speakers``:
+    :class:`~personalize.packs.SpeakerPacksMixin`).
     """
+
+    pretrain_result: PretrainResult | None = None
+    """What :meth:`pretrain` trained in this process (losses per step, validation scores);
+    None for an agent made by :meth:`load` or the constructor: it is not stored."""
 
     def __init__(
         self,
@@ -199,12 +130,9 @@ class Agent:
         """What strategies kept of each speaker (name → SpeakerMemory)."""
         self.adapters: dict[str, Any] = {}
         """Private per-speaker adapters (name → SpeakerAdapter), for ``adapter`` speakers."""
-        self.path: Path | None = None
-        """The directory this agent commits to (None until saved or loaded)."""
-        self._versions: list[VersionRecord] = []
-        self._pending: dict[str, bytes] = {}
+        self._store = VersionStore()
         self._source_cache: tuple[str, GestureModel] | None = None
-        self._commit(action)
+        self._store.commit(self._state(), action)
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -292,165 +220,81 @@ class Agent:
         Raises:
             AgentStorageError: naming what is missing or corrupt.
         """
-        root = Path(path)
-        manifest = read_manifest(root)
+        store, manifest = VersionStore.open(path)
         record = manifest.version(version) if version is not None else manifest.current
         agent = cls.__new__(cls)
-        agent.path = root
-        agent._versions = list(manifest.versions)
-        agent._pending = {}
+        agent._store = store
         agent._source_cache = None
-        agent._restore(record, lambda name: read_blob(root, name, manifest), device)
+        agent._adopt(store.load(record, device, manifest))
         return agent
 
-    def _restore(self, record: VersionRecord, fetch, device: str | None = None) -> None:
-        from strategies.base import SpeakerMemory
+    # -- state and transactions ---------------------------------------------------------
+    def _state(self) -> AgentState:
+        return AgentState(self.model, self.stats, self.registry, self.memory, self.adapters)
 
+    def _adopt(self, state: AgentState) -> None:
+        self.model, self.stats, self.registry = state.model, state.stats, state.registry
+        self.memory, self.adapters = state.memory, state.adapters
+
+    @contextmanager
+    def _transaction(self, action: str) -> Iterator[None]:
+        """Change the agent in the ``with`` body, then commit it as a new version ``action``.
+
+        If the body or the commit raises (an error, an interrupt, a commit refused because the
+        directory changed on disk), the agent in memory is put back exactly as it was. The
+        body gets private copies of ``registry``, ``memory`` and ``adapters`` to change in
+        place; ``model`` and ``stats`` it must replace, never change in place (work on a clone).
+        """
+        before = self._state()
+        self.registry = before.registry.model_copy(deep=True)
+        self.memory, self.adapters = dict(before.memory), dict(before.adapters)
         try:
-            config = ModelConfig.model_validate(record.config)
-        except ValueError as err:
-            raise AgentStorageError(
-                f"version {record.version} has an invalid config: {err}"
-            ) from None
-        tensors = _read_tensors(fetch(record.weights), f"weights of version {record.version}")
-        model = GestureModel.from_config_and_tensors(config, tensors, f"{BLOBS}/{record.weights}")
-        stats_t = _read_tensors(fetch(record.stats), "pose statistics")
-        self.stats = PoseStats.from_tensors({k: v.numpy() for k, v in stats_t.items()})
-        self.model = model.to(device or default_device()).eval()
-        self.registry = record.registry.model_copy(deep=True)
-        self.memory = {}
-        for name, blob in record.memory.items():
-            spk = self.registry.get(name)
-            tensors = _read_tensors(fetch(blob), f"memory of {name}")
-            arrays = {k: v.numpy() for k, v in tensors.items()}
-            self.memory[name] = SpeakerMemory(name, spk.row, spk.memory_kind, arrays)
-        self.adapters = {}
-        for name, blob in record.adapters.items():
-            spk = self.registry.get(name)
-            tensors = _read_tensors(fetch(blob), f"adapter of {name}")
-            self.adapters[name] = _adapter_from(self.model.generator, spk, tensors)
+            yield
+            self._store.commit(self._state(), action)
+        except BaseException:
+            self._adopt(before)
+            raise
 
     # -- versions and storage -----------------------------------------------------------
-    def _fetch(self, name: str) -> bytes:
-        if name in self._pending:
-            return self._pending[name]
-        if self.path is not None:
-            return read_blob(self.path, name, read_manifest(self.path))
-        raise AgentStorageError(f"blob {name} is not available")
+    @property
+    def path(self) -> Path | None:
+        """The directory this agent commits to (None until saved or loaded)."""
+        return self._store.path
 
-    def _snapshot(self, action: str) -> tuple[VersionRecord, dict[str, bytes]]:
-        blobs: dict[str, bytes] = {}
-
-        def put(data: bytes) -> str:
-            name = f"{sha256_bytes(data)}.safetensors"
-            blobs[name] = data
-            return name
-
-        weights = put(_tensor_bytes(self.model.state_tensors()))
-        stats = put(_tensor_bytes(self.stats.to_tensors()))
-        memory = {name: put(_tensor_bytes(m.tensors)) for name, m in self.memory.items()}
-        adapters = {name: put(_tensor_bytes(a.tensors())) for name, a in self.adapters.items()}
-        record = VersionRecord(
-            version=(self._versions[-1].version + 1) if self._versions else 1,
-            created=datetime.now(UTC).isoformat(),
-            action=action,
-            config=self.model.config.model_dump(mode="json"),
-            weights=weights,
-            stats=stats,
-            memory=memory,
-            adapters=adapters,
-            registry=self.registry.model_copy(deep=True),
-        )
-        return record, blobs
-
-    def _commit(self, action: str) -> None:
-        record, blobs = self._snapshot(action)
-        if self.path is None:
-            self._pending.update(blobs)
-            self._versions.append(record)
-            return
-        with agent_lock(self.path):
-            on_disk = read_manifest(self.path)
-            if on_disk.current.version != self._versions[-1].version:
-                raise AgentStorageError(
-                    f"agent {str(self.path)!r} changed on disk (now version "
-                    f"{on_disk.current.version}, this copy has {self._versions[-1].version}); "
-                    "load it again and retry"
-                )
-            self._write(self.path, on_disk, record, blobs)
-
-    def _write(
-        self, root: Path, manifest: Manifest | None, record: VersionRecord, blobs: dict[str, bytes]
-    ) -> None:
-        checksums = dict(manifest.checksums) if manifest else {}
-        for data in blobs.values():
-            name, digest = write_blob(root, data)
-            checksums[name] = digest
-        versions = list(manifest.versions) if manifest else list(self._versions[:-1])
-        versions.append(record)
-        write_manifest(
-            root,
-            Manifest(library_version=__version__, versions=versions, checksums=checksums),
-        )
-        self._versions = versions
+    @path.setter
+    def path(self, value: str | Path | None) -> None:
+        self._store.path = None if value is None else Path(value)
 
     def save(self, path: str | Path) -> Path:
         """Write the agent (every version) to ``path`` and commit there from now on.
 
         Raises:
-            AgentStorageError: if ``path`` already holds a different agent.
+            AgentStorageError: if ``path`` already holds a different agent, or is this agent's
+                own directory and another process committed to it since it was loaded (saving
+                would drop that commit: load it again).
         """
-        root = Path(path)
-        with agent_lock(root):
-            if (root / "manifest.json").exists() and root != self.path:
-                existing = read_manifest(root)
-                if existing.current.weights != self._versions[-1].weights:
-                    raise AgentStorageError(
-                        f"{str(root)!r} already holds another agent; choose an empty directory"
-                    )
-            checksums: dict[str, str] = {}
-            for record in self._versions:
-                names = [
-                    record.weights, record.stats, *record.memory.values(),
-                    *record.adapters.values(),
-                ]  # fmt: skip
-                for name in names:
-                    name_on_disk, digest = write_blob(root, self._fetch(name))
-                    checksums[name_on_disk] = digest
-            write_manifest(
-                root,
-                Manifest(library_version=__version__, versions=self._versions, checksums=checksums),
-            )
-        self.path = root
-        self._pending.clear()
-        return root
+        return self._store.save(path)
 
     @property
     def version(self) -> int:
         """The current version number."""
-        return self._versions[-1].version
+        return self._store.current.version
 
     @property
     def history(self) -> list[dict[str, Any]]:
         """Every version: number, time, action and speakers."""
-        return [
-            {
-                "version": v.version,
-                "created": v.created,
-                "action": v.action,
-                "speakers": v.registry.names(),
-            }
-            for v in self._versions
-        ]
+        return self._store.history
 
     def rollback(self, version: int) -> None:
-        """Make an earlier version current again (recorded as a new version)."""
-        record = next((v for v in self._versions if v.version == version), None)
-        if record is None:
-            known = [v.version for v in self._versions]
-            raise AgentStorageError(f"version {version} does not exist; versions are {known}")
-        self._restore(record, self._fetch, str(self.model.device))
-        self._commit(f"rollback to {version}")
+        """Make an earlier version current again (recorded as a new version).
+
+        Raises:
+            AgentStorageError: for an unknown or unreadable version, or a refused commit; the
+                agent is then unchanged.
+        """
+        record = self._store.record(version)
+        with self._transaction(f"rollback to {version}"):
+            self._adopt(self._store.load(record, self.model.device))
 
     # -- speakers -----------------------------------------------------------------------
     @property
@@ -463,16 +307,22 @@ class Agent:
 
         The row is reset to the mean of the remaining rows so that no trace of the speaker's
         style stays in the table; other rows are unchanged.
+
+        Raises:
+            UnknownSpeakerError: for a speaker the agent does not know.
+            AgentStorageError: if the commit is refused; the agent is then unchanged.
         """
         record = self.registry.get(name)
-        self.registry.remove(name)
-        self.memory.pop(name, None)
-        self.adapters.pop(name, None)
-        rows = [s.row for s in self.registry.speakers]
-        with torch.no_grad():
-            table = self.model.generator.style.weight
-            table[record.row] = table[rows].mean(0) if rows else 0.0
-        self._commit(f"forget {name}")
+        with self._transaction(f"forget {name}"):
+            self.registry.remove(name)
+            self.memory.pop(name, None)
+            self.adapters.pop(name, None)
+            rows = [s.row for s in self.registry.speakers]
+            work = copy.deepcopy(self.model)  # a copy, not a clone: no random initialization
+            with torch.no_grad():
+                table = work.generator.style.weight
+                table[record.row] = table[rows].mean(0) if rows else 0.0
+            self.model = work
 
     def _row(self, speaker: str) -> int:
         return self.registry.get(speaker).row
@@ -572,39 +422,32 @@ class Agent:
                 baselines = baseline_scores(train, held_out, self.stats)
 
         # Everything below only swaps in finished objects: the commit is the last step.
-        registry = self.registry.model_copy(deep=True)
         kept = outcome.memory.get(name)
-        registry.add(
-            SpeakerRecord(
-                name=name,
-                row=row,
-                strategy=strategy,
-                strategy_config=plugin.config.model_dump(mode="json"),
-                data_seconds=experience.duration,
-                metrics=scores,
-                memory_kind=kept.kind if kept else "nothing",
-                memory_bytes=kept.nbytes if kept else 0,
-                adapter_bytes=adapter.nbytes if adapter is not None else 0,
-                data_source=experience.source,
-                license=license,
-            ),
-            replace=replace,
-        )
-        for record in registry.speakers:  # replay buffers may shrink older memories
-            m = outcome.memory.get(record.name)
-            record.memory_bytes = m.nbytes if m else 0
-            record.memory_kind = m.kind if m else "nothing"
-        adapters = {k: v for k, v in self.adapters.items() if k != name}
-        if adapter is not None:
-            adapters[name] = adapter
-        old = (self.model, self.registry, self.memory, self.adapters)
-        self.model, self.registry, self.memory = work, registry, dict(outcome.memory)
-        self.adapters = adapters
-        try:
-            self._commit(f"learn {name}")
-        except BaseException:
-            self.model, self.registry, self.memory, self.adapters = old
-            raise
+        with self._transaction(f"learn {name}"):
+            self.registry.add(
+                SpeakerRecord(
+                    name=name,
+                    row=row,
+                    strategy=strategy,
+                    strategy_config=plugin.config.model_dump(mode="json"),
+                    data_seconds=experience.duration,
+                    metrics=scores,
+                    memory_kind=kept.kind if kept else "nothing",
+                    memory_bytes=kept.nbytes if kept else 0,
+                    adapter_bytes=adapter.nbytes if adapter is not None else 0,
+                    data_source=experience.source,
+                    license=license,
+                ),
+                replace=replace,
+            )
+            for record in self.registry.speakers:  # replay buffers may shrink older memories
+                m = outcome.memory.get(record.name)
+                record.memory_bytes = m.nbytes if m else 0
+                record.memory_kind = m.kind if m else "nothing"
+            self.model, self.memory = work, dict(outcome.memory)
+            self.adapters.pop(name, None)
+            if adapter is not None:
+                self.adapters[name] = adapter
         return LearningReport(
             speaker=name,
             strategy=strategy,
@@ -714,17 +557,12 @@ class Agent:
             AgentStorageError: if the first version's weights are no longer available (an
                 agent detached from its directory after learning).
         """
-        first = self._versions[0]
+        first = self._store.versions[0]
         if self._source_cache is None or self._source_cache[0] != first.weights:
-            if first.weights == self._versions[-1].weights:  # nothing learned yet
+            if first.weights == self._store.current.weights:  # nothing learned yet
                 model = self.model.clone()
             else:
-                config = ModelConfig.model_validate(first.config)
-                data = self._fetch(first.weights)
-                tensors = _read_tensors(data, "weights of the source version")
-                model = GestureModel.from_config_and_tensors(
-                    config, tensors, f"{BLOBS}/{first.weights}"
-                )
+                model = model_from(first, self._store.fetch)
             self._source_cache = (first.weights, model.to(self.model.device).eval())
         registry = first.registry
         row = registry.get(speaker).row if speaker in registry else registry.speakers[0].row
@@ -735,173 +573,6 @@ class Agent:
         None when the speaker lives in the shared weights (then use ``model.generator``)."""
         adapter = self.adapters.get(speaker)
         return AdaptedGenerator(self.model.generator, adapter) if adapter is not None else None
-
-    # -- speaker packs (adapter speakers) -----------------------------------------------
-    def export_speaker(self, name: str, path: str | Path) -> Path:
-        """Write an adapter speaker as a pack: one safetensors file with a JSON card.
-
-        The card (in the file's metadata) names the speaker, the base-model fingerprint, the
-        rank and blocks, the data duration, the metrics and the licence/consent note.
-
-        Raises:
-            ConfigError: if the speaker was not learned with the ``adapter`` strategy.
-        """
-        record = self.registry.get(name)
-        adapter = self.adapters.get(name)
-        if adapter is None:
-            raise ConfigError(
-                f"speaker {name!r} lives in the shared weights ({record.strategy}); only "
-                "speakers learned with strategy='adapter' can be exported as packs"
-            )
-        card = SpeakerCard(
-            speaker=name,
-            base_fingerprint=base_fingerprint(self.model.generator),
-            rank=adapter.rank,
-            blocks=adapter.blocks,
-            alpha=adapter.alpha,
-            data_seconds=record.data_seconds,
-            metrics=record.metrics,
-            license=record.license,
-            data_source=record.data_source,
-            learned_at=record.learned_at,
-            strategy_config=record.strategy_config,
-        )
-        path = Path(path)
-        tensors = {k: v for k, v in adapter.tensors().items()}
-        data = save_safetensors(tensors, metadata={"personalize.card": card.model_dump_json()})
-        from personalize.storage import atomic_write
-
-        atomic_write(path, data)
-        return path
-
-    def import_speaker(
-        self, path: str | Path, *, name: str | None = None, replace: bool = False
-    ) -> SpeakerRecord:
-        """Add the speaker of a pack made by :meth:`export_speaker` for the same base model.
-
-        Raises:
-            AgentStorageError: if the file is not a valid pack.
-            ConfigError: if the pack was made for another base model, or the name is taken.
-        """
-        card, tensors = read_pack(path)
-        mine = base_fingerprint(self.model.generator)
-        if card.base_fingerprint != mine:
-            raise ConfigError(
-                f"pack {str(path)!r} was made for another base model (fingerprint "
-                f"{card.base_fingerprint[:12]}…, this agent's base is {mine[:12]}…); "
-                "import it into an agent that shares its source model"
-            )
-        name = validate_speaker_name(name or card.speaker)
-        if name in self.registry and not replace:
-            raise ConfigError(f"speaker {name!r} already exists; pass replace=True (--replace)")
-        work = self.model.clone()
-        row = work.add_speaker("mean")
-        try:
-            adapter = SpeakerAdapter.from_tensors(
-                work.generator, row, tensors, card.rank, card.blocks, card.alpha
-            )
-        except ConfigError as err:
-            raise AgentStorageError(f"pack {str(path)!r} does not fit this model: {err}") from None
-        record = SpeakerRecord(
-            name=name, row=row, strategy="adapter", strategy_config=card.strategy_config,
-            data_seconds=card.data_seconds, metrics=card.metrics, data_source=card.data_source,
-            license=card.license, adapter_bytes=adapter.nbytes,
-        )  # fmt: skip
-        self._install_adapter(work, record, adapter, f"import {name}", replace)
-        return record
-
-    def import_speakers(self, paths: Sequence[str | Path]) -> list[SpeakerRecord]:
-        """Import several packs as one new version: all of them, or (on any error) none.
-
-        Raises:
-            AgentStorageError, ConfigError: naming the first pack that cannot be imported;
-                the agent is then unchanged.
-        """
-        packs = [(Path(p), *read_pack(p)) for p in paths]
-        mine = base_fingerprint(self.model.generator)
-        names = [card.speaker for _, card, _ in packs]
-        for path, card, _ in packs:
-            if card.base_fingerprint != mine:
-                raise ConfigError(
-                    f"pack {str(path)!r} was made for another base model; nothing was imported"
-                )
-            validate_speaker_name(card.speaker)
-            if card.speaker in self.registry or names.count(card.speaker) > 1:
-                raise ConfigError(
-                    f"speaker {card.speaker!r} of {str(path)!r} already exists or is repeated; "
-                    "nothing was imported"
-                )
-        work = self.model.clone()
-        registry = self.registry.model_copy(deep=True)
-        adapters = dict(self.adapters)
-        records = []
-        for path, card, tensors in packs:
-            row = work.add_speaker("mean")
-            try:
-                adapter = SpeakerAdapter.from_tensors(
-                    work.generator, row, tensors, card.rank, card.blocks, card.alpha
-                )
-            except ConfigError as err:
-                raise AgentStorageError(
-                    f"pack {str(path)!r} does not fit this model: {err}; nothing was imported"
-                ) from None
-            record = SpeakerRecord(
-                name=card.speaker, row=row, strategy="adapter",
-                strategy_config=card.strategy_config, data_seconds=card.data_seconds,
-                metrics=card.metrics, data_source=card.data_source, license=card.license,
-                adapter_bytes=adapter.nbytes,
-            )  # fmt: skip
-            registry.add(record)
-            adapters[card.speaker] = adapter.eval()
-            records.append(record)
-        old = (self.model, self.registry, self.adapters)
-        self.model, self.registry, self.adapters = work, registry, adapters
-        try:
-            self._commit(f"import {', '.join(names)}")
-        except BaseException:
-            self.model, self.registry, self.adapters = old
-            raise
-        return records
-
-    def blend_speakers(self, name: str, first: str, second: str, weight: float = 0.5):
-        """A new speaker whose style interpolates two adapter speakers' (exactly, in weights).
-
-        ``weight`` 0 gives ``first``, 1 gives ``second``; the blend is (1 − w)·ΔW₁ + w·ΔW₂ on
-        every adapted weight and the same mix of the two style rows.
-        """
-        if not 0.0 <= weight <= 1.0:
-            raise ConfigError(f"blend weight must be in [0, 1], got {weight}")
-        a, b = (self.adapters.get(s) for s in (first, second))
-        for speaker, adapter in ((first, a), (second, b)):
-            self.registry.get(speaker)
-            if adapter is None:
-                raise ConfigError(f"speaker {speaker!r} has no adapter; blend adapter speakers")
-        validate_speaker_name(name)
-        if name in self.registry:
-            raise ConfigError(f"speaker {name!r} already exists")
-        work = self.model.clone()
-        row = work.add_speaker("mean")
-        mix = a.blended(b, weight, row)
-        record = SpeakerRecord(
-            name=name, row=row, strategy="adapter",
-            strategy_config={"blend": [first, second], "weight": weight, "rank": mix.rank,
-                             "blocks": mix.blocks, "alpha": mix.alpha},
-            data_source=f"blend of {first} and {second}", adapter_bytes=mix.nbytes,
-        )  # fmt: skip
-        self._install_adapter(work, record, mix, f"blend {name}", False)
-        return record
-
-    def _install_adapter(self, work, record, adapter, action: str, replace: bool) -> None:
-        registry = self.registry.model_copy(deep=True)
-        registry.add(record, replace=replace)
-        adapters = {**self.adapters, record.name: adapter}
-        old = (self.model, self.registry, self.adapters)
-        self.model, self.registry, self.adapters = work, registry, adapters
-        try:
-            self._commit(action)
-        except BaseException:
-            self.model, self.registry, self.adapters = old
-            raise
 
     def __repr__(self) -> str:
         where = f", path={str(self.path)!r}" if self.path else ""
@@ -923,4 +594,4 @@ class Agent:
         )
 
 
-__all__ = ["Agent", "LearningReport", "PersonalizeError"]
+__all__ = ["Agent", "LearningReport", "PersonalizeError", "SpeakerCard", "read_pack"]

@@ -475,3 +475,96 @@ def test_too_little_data_is_a_data_error(tiny_agent, tiny_corpus):
     with pytest.raises(DataError, match="too short to split"):
         tiny_agent.learn_speaker("maher", one_window, **QUICK)
     assert tiny_agent.version == 1
+
+
+# -- one transaction for every change (issue 14; issue 15 items 2 and 5) ------------------
+
+
+def _snapshot(agent: Agent) -> dict:
+    """Everything of an agent in memory that a refused change must leave as it was."""
+    return {
+        "version": agent.version,
+        "history": agent.history,
+        "registry": agent.registry.model_dump(),
+        "memory": {k: {n: a.copy() for n, a in m.tensors.items()} for k, m in agent.memory.items()},
+        "adapters": dict(agent.adapters),
+        "weights": _weights(agent),
+        "num_speakers": agent.model.num_speakers,
+        "stats": {k: np.array(v, copy=True) for k, v in agent.stats.to_tensors().items()},
+    }
+
+
+def _assert_unchanged(agent: Agent, before: dict) -> None:
+    after = _snapshot(agent)
+    for key in ("version", "history", "registry", "adapters", "num_speakers"):
+        assert after[key] == before[key], key
+    assert _same_weights(after["weights"], before["weights"])
+    assert after["memory"].keys() == before["memory"].keys()
+    for name, arrays in before["memory"].items():
+        for k, v in arrays.items():
+            np.testing.assert_array_equal(after["memory"][name][k], v)
+    for k, v in before["stats"].items():
+        np.testing.assert_array_equal(after["stats"][k], v)
+
+
+@pytest.fixture
+def two_copies(taught, tmp_path):
+    """The taught agent saved to a directory, and two Agent objects loaded from it."""
+    copy.deepcopy(taught).save(tmp_path / "a")
+    return tmp_path / "a", Agent.load(tmp_path / "a", device="cpu"), Agent.load(tmp_path / "a")
+
+
+def test_pretrain_result_is_none_after_load(tiny_agent_session, tiny_agent_dir):
+    assert tiny_agent_session.pretrain_result is not None
+    assert tiny_agent_session.pretrain_result.iterations > 0
+    assert Agent.load(tiny_agent_dir).pretrain_result is None
+
+
+def test_a_refused_forget_leaves_the_agent_unchanged(two_copies):
+    path, mine, other = two_copies
+    before = _snapshot(mine)
+    with pytest.raises(UnknownSpeakerError, match="nobody"):
+        mine.forget_speaker("nobody")
+    _assert_unchanged(mine, before)
+    other.forget_speaker("maher")  # another writer commits first
+    with pytest.raises(AgentStorageError, match="changed on disk"):
+        mine.forget_speaker("oliver")
+    _assert_unchanged(mine, before)
+    assert "oliver" in mine.memory and "oliver" in Agent.load(path).registry
+
+
+def test_a_refused_rollback_leaves_the_agent_unchanged(two_copies):
+    path, mine, other = two_copies
+    before = _snapshot(mine)
+    other.forget_speaker("maher")
+    with pytest.raises(AgentStorageError, match="changed on disk"):
+        mine.rollback(1)
+    _assert_unchanged(mine, before)
+    # A version that cannot be read back (a blob deleted under it): refused, still unchanged.
+    again = Agent.load(path, device="cpu")
+    before = _snapshot(again)
+    (path / "blobs" / _manifest(path)["versions"][0]["stats"]).unlink()
+    with pytest.raises(AgentStorageError, match="is missing"):
+        again.rollback(1)
+    _assert_unchanged(again, before)
+
+
+def test_a_stale_save_onto_its_own_directory_is_refused(two_copies):
+    path, mine, other = two_copies
+    mine.save(path)  # nothing changed on disk: saving onto its own directory is fine
+    other.forget_speaker("maher")
+    manifest = (path / "manifest.json").read_bytes()
+    with pytest.raises(AgentStorageError, match="changed on disk"):
+        mine.save(path)  # would drop the other's commit
+    assert (path / "manifest.json").read_bytes() == manifest
+    assert Agent.load(path).history[-1]["action"] == "forget maher"
+    Agent.load(path).save(path)  # a fresh copy saves
+
+
+def test_learn_restores_the_agent_when_the_commit_is_refused(two_copies, tiny_corpus):
+    path, mine, other = two_copies
+    before = _snapshot(mine)
+    other.forget_speaker("maher")
+    with pytest.raises(AgentStorageError, match="changed on disk"):
+        mine.learn_speaker("chemistry", _exp(tiny_corpus, 2), **QUICK)
+    _assert_unchanged(mine, before)
