@@ -1,0 +1,180 @@
+"""Using an agent: generate gestures for speech, render poses, evaluate on held-out data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from personalize.cli.inputs import baseline_data, held_out_data, load_agent, load_data
+from personalize.cli.options import DATA, OUTPUT, AgentDir, json_flag
+from personalize.cli.output import note, out, print_json, scores_table, spinner
+from personalize.errors import ConfigError, DataError
+
+
+def generate(
+    agent_dir: AgentDir,
+    speaker: Annotated[str, typer.Option(help="A speaker the agent knows.")],
+    audio: Annotated[Path, typer.Option(help="Speech audio file (.wav, .flac, .mp3, .ogg).")],
+    out_file: Annotated[
+        Path,
+        typer.Option(
+            "--out",
+            help="The .npz to write: poses (T, 52, 2) float32, fps 15.",
+            rich_help_panel=OUTPUT,
+        ),
+    ],
+    render_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--render", help="Also render an animation (.gif or .mp4).", rich_help_panel=OUTPUT
+        ),
+    ] = None,
+    as_json: Annotated[bool, json_flag("what was written")] = False,
+) -> None:
+    """Generate a speaker's gestures for a speech audio file."""
+    import numpy as np
+
+    from personalize.data.poses import FPS, save_poses_file
+
+    if out_file.suffix.lower() != ".npz":  # before loading the agent
+        raise ConfigError(f"--out must end in .npz, got {str(out_file)!r}")
+    agent = load_agent(agent_dir)
+    agent.registry.get(speaker)  # unknown speaker: fail before reading the audio
+    if not audio.is_file():
+        raise DataError(f"audio file {str(audio)!r} does not exist")
+    with spinner("generating", not as_json):
+        poses = agent.generate(audio, speaker=speaker).astype(np.float32)
+    save_poses_file(out_file, poses, FPS, speaker=speaker)
+    result = {
+        "out": str(out_file),
+        "frames": int(len(poses)),
+        "seconds": len(poses) / FPS,
+        "fps": FPS,
+        "speaker": speaker,
+    }
+    if render_file is not None:
+        from personalize.render import render_animation
+
+        with spinner(f"rendering {render_file}", not as_json):
+            render_animation(poses, render_file, title=f"{speaker} — {audio.name}")
+        result["render"] = str(render_file)
+    if as_json:
+        print_json(result)
+        return
+    out.print(
+        f"wrote {out_file}: {len(poses)} frames ({len(poses) / FPS:.1f} s at {FPS} fps) "
+        f"for {speaker!r}",
+        markup=False,
+    )
+    if render_file is not None:
+        out.print(f"rendered {render_file}", markup=False)
+
+
+def render(
+    poses_file: Annotated[
+        Path, typer.Argument(metavar="POSES", help="Poses: .npz (key poses) or .npy.")
+    ],
+    out_file: Annotated[
+        Path, typer.Argument(metavar="OUT", help="Animation to write: .gif or .mp4.")
+    ],
+    truth: Annotated[
+        Path | None, typer.Option(help="True poses to draw alongside (.npz or .npy).")
+    ] = None,
+    title: Annotated[str | None, typer.Option(help="Text above the animation.")] = None,
+    size: Annotated[int, typer.Option(help="Side of each panel in pixels.", min=64)] = 320,
+) -> None:
+    """Render poses as a skeleton animation, optionally next to the truth."""
+    from personalize.data.poses import FPS
+    from personalize.data.speaker_dir import load_poses_file
+    from personalize.render import render_animation
+
+    poses = load_poses_file(poses_file)
+    real = load_poses_file(truth) if truth is not None else None
+    if real is not None and len(real) != len(poses):
+        n = min(len(real), len(poses))
+        note(f"poses have {len(poses)} frames and the truth {len(real)}; rendering the first {n}")
+        poses, real = poses[:n], real[:n]
+    with spinner(f"rendering {len(poses)} frames"):
+        render_animation(poses, out_file, truth=real, title=title, size=size)
+    out.print(f"wrote {out_file}: {len(poses)} frames ({len(poses) / FPS:.1f} s)", markup=False)
+
+
+def evaluate(
+    agent_dir: AgentDir,
+    data: Annotated[
+        Path,
+        typer.Option(
+            help="A data folder (SPEAKER/test), a PATS root, or with --speaker "
+            "a folder of clip pairs.",
+            rich_help_panel=DATA,
+        ),
+    ],
+    speaker: Annotated[
+        str | None,
+        typer.Option(
+            help="Evaluate only this speaker (default: every known speaker "
+            "with test data in --data).",
+            rich_help_panel=DATA,
+        ),
+    ] = None,
+    baselines: Annotated[
+        bool,
+        typer.Option(
+            "--baselines/--no-baselines",
+            help="Also score the median, retrieval and source baselines of each speaker; they "
+            "need its train split in --data (SPEAKER/train, or a PATS root).",
+            rich_help_panel=OUTPUT,
+        ),
+    ] = True,
+    as_json: Annotated[bool, json_flag("the scores")] = False,
+) -> None:
+    """Score the agent on held-out test data, beside the trivial baselines.
+
+    Scores: PCK, L1, FID, W1 speed/acceleration, beat consistency (BC), diversity ratio and
+    the grounding gaps. Under each speaker: its `median` pose and `retrieval` baselines (from
+    all of its train split in --data), the unadapted `source` model, and the BC of the real
+    poses (`truth`).
+    """
+    from personalize.data.speaker_dir import list_speakers
+
+    agent = load_agent(agent_dir)
+    known = agent.registry.names()
+    with spinner("loading test data", not as_json):
+        if speaker is not None:
+            agent.registry.get(speaker)
+            tests = {speaker: load_data(data, speaker, "test")}
+        else:
+            in_data = list_speakers(data)
+            found = {n: held_out_data(data, n) for n in known if n in in_data}
+            tests = {n: exp for n, exp in found.items() if exp is not None}
+            if not tests:
+                raise DataError(
+                    f"{str(data)!r} holds no test data of the agent's speakers "
+                    f"({', '.join(known)}); it has {', '.join(in_data) or 'no speaker folders'}"
+                )
+    scores: dict[str, dict[str, float]] = {}
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for name, exp in tests.items():
+        train = baseline_data(data, name, explain=not as_json) if baselines else None
+        with spinner(f"evaluating {name}", not as_json):
+            if train is not None:
+                try:
+                    rows = agent.evaluate(exp, speaker=name, baselines=train)
+                except DataError as error:  # e.g. no 64-frame window in the train split
+                    if not as_json:
+                        note(f"no baselines for {name!r}: {error}")
+                else:
+                    scores[name] = rows.pop("model")
+                    table[name] = rows
+                    continue
+            scores[name] = agent.evaluate(exp, speaker=name)
+    if as_json:
+        result = {"agent": str(agent_dir), "version": agent.version, "scores": scores}
+        if baselines:
+            result["baselines"] = table
+        print_json(result)
+        return
+    title = f"{agent_dir} — version {agent.version}, test data {data}"
+    out.print(scores_table(title, scores, table))
