@@ -17,14 +17,10 @@ import h5py
 import numpy as np
 import pytest
 
-from personalize.data import list_pats_intervals, list_pats_speakers, load_pats
-from personalize.data.pats import (
-    PatsClip,
-    decode_word_pickle,
-    hash_split,
-    read_word_timings,
-)
+from personalize.data import list_pats_intervals, list_pats_speakers, load_pats, pats
+from personalize.data.pats import PatsClip, hash_split, read_word_timings
 from personalize.data.poses import SHOULDER_WIDTH, as_flat, normalize
+from personalize.data.safe_pickle import decode_word_pickle
 from personalize.errors import (
     ConfigError,
     DataError,
@@ -304,13 +300,49 @@ def test_csv_without_columns(crafted_root: Path) -> None:
         list_pats_intervals(crafted_root, "alice", "train")
 
 
-def test_hash_split_is_deterministic_and_80_10_10() -> None:
+# hash_split of known ids, pinned: a change of the hash, its encoding or the bucket rule would
+# move intervals between train and test (a silent leak into the evaluation data).
+PINNED_HASH_SPLITS = {
+    "cmu0000000000": "train",
+    "cmu0000000002": "test",
+    "cmu0000000006": "dev",
+    "cmu0000000008": "test",
+    "cmu0000000019": "dev",
+    "cmu0000000035": "test",
+    FIXTURE_ID: "train",
+    "a1": "train",
+    "": "train",
+    "\u00e9": "dev",  # hashed as UTF-8
+}
+
+
+def test_hash_split_assignments_are_pinned() -> None:
+    assert {i: hash_split(i) for i in PINNED_HASH_SPLITS} == PINNED_HASH_SPLITS
+
+
+def test_hash_split_is_the_documented_sha256_bucket() -> None:
+    """First 8 hex digits of SHA-256(id) modulo 10: 0-7 train, 8 dev, 9 test."""
+    import hashlib
+
+    names = {**dict.fromkeys(range(8), "train"), 8: "dev", 9: "test"}
+    for k in range(200):
+        interval_id = f"cmu{k:010d}"
+        bucket = int(hashlib.sha256(interval_id.encode()).hexdigest()[:8], 16) % 10
+        assert hash_split(interval_id) == names[bucket]
+
+
+def test_hash_split_is_80_10_10() -> None:
     ids = [f"cmu{k:010d}" for k in range(3000)]
     counts = Counter(hash_split(i) for i in ids)
-    assert [hash_split(i) for i in ids[:50]] == [hash_split(i) for i in ids[:50]]
+    assert counts == {"train": 2413, "dev": 295, "test": 292}  # pinned
     assert abs(counts["train"] / 3000 - 0.8) < 0.03
     assert abs(counts["dev"] / 3000 - 0.1) < 0.02
     assert abs(counts["test"] / 3000 - 0.1) < 0.02
+
+
+def test_word_decoder_stays_importable_from_pats() -> None:
+    assert pats.decode_word_pickle is decode_word_pickle
+    assert pats.MAX_WORD_PICKLE_BYTES == 64 * 1024 * 1024
 
 
 def test_max_intervals(crafted_root: Path) -> None:
