@@ -14,7 +14,7 @@ figures are upright.
 - :func:`render_animation` — skeleton animation (GIF, or MP4 with an ffmpeg encoder), optionally
   side by side with the truth.
 - :func:`hand_heatmap` — "visual histograms": where each wrist goes, per speaker, next to the
-  truth.
+  truth (the numbers, without matplotlib: :func:`hand_histograms`).
 - :func:`speed_histogram` — distributions of average joint speed, generated versus real.
 - :func:`forgetting_plot` — ``(1 - forgetting)`` % curves across experiences
   (:func:`personalize.metrics.forgetting_curve`).
@@ -23,6 +23,7 @@ figures are upright.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +43,11 @@ from personalize.data.poses import (
 from personalize.errors import ConfigError, PersonalizeError, PoseError
 
 __all__ = [
+    "HandHistograms",
     "RenderDependencyError",
     "forgetting_plot",
     "hand_heatmap",
+    "hand_histograms",
     "render_animation",
     "speed_histogram",
 ]
@@ -340,6 +343,106 @@ def _write_mp4(frames: Iterator[np.ndarray], path: Path, *, fps: float) -> None:
 # ----------------------------------------------------------------------------- plots
 
 
+@dataclass(frozen=True)
+class HandHistograms:
+    """The numbers behind :func:`hand_heatmap`: where each hand goes, per speaker and row.
+
+    Attributes:
+        rows: row labels, ``("generated",)`` or ``("generated", "truth")``.
+        names: speakers (columns), in the order of ``poses_by_name``.
+        limits: ``(x0, x1, y0, y1)``, the square box every panel shows (neck-relative units).
+        edges_x: ``(bins + 1,)`` histogram bin edges along x.
+        edges_y: ``(bins + 1,)`` bin edges along y.
+        fractions: ``(rows, names, 2, bins, bins)`` fraction of a panel's frames in each bin, for
+            the left then the right hand; the last two axes are (y bin, x bin), as an image.
+        mean_poses: ``(rows, names, 52, 2)`` mean neck-relative pose of each panel.
+        frames: ``(rows, names)`` number of frames pooled in each panel.
+    """
+
+    rows: tuple[str, ...]
+    names: tuple[str, ...]
+    limits: tuple[float, float, float, float]
+    edges_x: np.ndarray
+    edges_y: np.ndarray
+    fractions: np.ndarray
+    mean_poses: np.ndarray
+    frames: np.ndarray
+
+    @property
+    def vmax(self) -> float:
+        """Top of the shared color scale: the largest fraction of any bin (1.0 if all empty)."""
+        return float(self.fractions.max()) or 1.0
+
+
+def hand_histograms(
+    poses_by_name: Mapping[str, Any],
+    *,
+    truth_by_name: Mapping[str, Any] | None = None,
+    bins: int = 48,
+    joint: str = "wrist",
+) -> HandHistograms:
+    """2D histograms of the hand positions of each speaker, as :func:`hand_heatmap` draws them.
+
+    A pure function (no matplotlib): it validates the poses, picks one square box around the
+    arms and hands of every panel (so the panels can be compared), and counts the left and
+    right ``joint`` positions of each speaker over ``bins x bins`` cells of that box, as a
+    fraction of the speaker's frames.
+
+    Args:
+        poses_by_name: ``{speaker: poses}``, each ``(..., 52, 2)`` PATS-normalized poses (all
+            frames pooled).
+        truth_by_name: optional ``{speaker: true poses}`` with the same keys: a second row.
+        bins: histogram bins per axis; default 48.
+        joint: ``"wrist"`` (joints 6 and 3, default) or ``"hand_root"`` (joints 10 and 31).
+
+    Returns:
+        a :class:`HandHistograms`.
+
+    Raises:
+        PoseError: on bad shapes or NaNs.
+        ConfigError: on unknown ``joint``, ``bins < 2`` or ``truth_by_name`` with other keys.
+    """
+    generated = _pose_dict(poses_by_name, "poses_by_name")
+    rows = [("generated", generated)]
+    if truth_by_name is not None:
+        truth = _pose_dict(truth_by_name, "truth_by_name")
+        if set(truth) != set(generated):
+            raise ConfigError(
+                f"truth_by_name has speakers {sorted(truth)} but poses_by_name has "
+                f"{sorted(generated)}; pass the same speakers"
+            )
+        rows.append(("truth", {name: truth[name] for name in generated}))
+    if joint not in _HEATMAP_JOINTS:
+        raise ConfigError(f"joint must be one of {sorted(_HEATMAP_JOINTS)}, got {joint!r}")
+    if int(bins) < 2:
+        raise ConfigError(f"bins must be at least 2, got {bins}")
+    left, right = _HEATMAP_JOINTS[joint]
+    everything = np.concatenate([p for _, group in rows for p in group.values()], axis=0)
+    limits = _square_limits(everything[:, [left, right, 1, 2, 4, 5]], pad=0.12)
+    x0, x1, y0, y1 = limits
+    edges_x = np.linspace(x0, x1, int(bins) + 1)
+    edges_y = np.linspace(y0, y1, int(bins) + 1)
+    fractions, means, counts = [], [], []
+    for _, group in rows:
+        for frames in group.values():
+            for j in (left, right):
+                h, _, _ = np.histogram2d(frames[:, j, 0], frames[:, j, 1], [edges_x, edges_y])
+                fractions.append(h.T / len(frames))  # rows: y bins, columns: x bins
+            means.append(frames.mean(axis=0))
+            counts.append(len(frames))
+    shape = (len(rows), len(generated))
+    return HandHistograms(
+        rows=tuple(label for label, _ in rows),
+        names=tuple(generated),
+        limits=limits,
+        edges_x=edges_x,
+        edges_y=edges_y,
+        fractions=np.stack(fractions).reshape(*shape, 2, int(bins), int(bins)),
+        mean_poses=np.stack(means).reshape(*shape, 52, 2),
+        frames=np.asarray(counts, dtype=np.int64).reshape(shape),
+    )
+
+
 def hand_heatmap(
     poses_by_name: Mapping[str, Any],
     out_path: str | Path,
@@ -354,7 +457,8 @@ def hand_heatmap(
     Each panel overlays the histogram of the left (red) and right (blue) wrist positions over
     all frames, as a fraction of the frames, on a faint mean skeleton. With ``truth_by_name`` a
     second row shows the truth of the same speakers. All panels share the axes and the color
-    scale (square-root), so they can be compared.
+    scale (square-root), so they can be compared. The numbers come from
+    :func:`hand_histograms`; this function only draws them.
 
     Args:
         poses_by_name: ``{speaker: poses}``, each ``(..., 52, 2)`` PATS-normalized poses (all
@@ -373,61 +477,39 @@ def hand_heatmap(
         ConfigError: on unknown ``joint``, ``bins < 2`` or ``truth_by_name`` with other keys.
         RenderDependencyError: when matplotlib is missing.
     """
-    generated = _pose_dict(poses_by_name, "poses_by_name")
-    rows = [("generated", generated)]
-    if truth_by_name is not None:
-        truth = _pose_dict(truth_by_name, "truth_by_name")
-        if set(truth) != set(generated):
-            raise ConfigError(
-                f"truth_by_name has speakers {sorted(truth)} but poses_by_name has "
-                f"{sorted(generated)}; pass the same speakers"
-            )
-        rows.append(("truth", {name: truth[name] for name in generated}))
-    if joint not in _HEATMAP_JOINTS:
-        raise ConfigError(f"joint must be one of {sorted(_HEATMAP_JOINTS)}, got {joint!r}")
-    if int(bins) < 2:
-        raise ConfigError(f"bins must be at least 2, got {bins}")
-    left, right = _HEATMAP_JOINTS[joint]
+    hists = hand_histograms(poses_by_name, truth_by_name=truth_by_name, bins=bins, joint=joint)
     path = _output_path(out_path)
+    _draw_hand_heatmap(hists, path, label="wrist" if joint == "wrist" else "hand root", title=title)
+    return path
+
+
+def _draw_hand_heatmap(hists: HandHistograms, path: Path, *, label: str, title: str | None) -> None:
+    """Draw :func:`hand_histograms`' panels on a mean skeleton each and save the figure."""
     _require_matplotlib()
     from matplotlib.colors import PowerNorm
     from matplotlib.patches import Patch
 
-    names = list(generated)
-    everything = np.concatenate([p for _, group in rows for p in group.values()], axis=0)
-    limits = _square_limits(everything[:, [left, right, 1, 2, 4, 5]], pad=0.12)
-    x0, x1, y0, y1 = limits
-    edges_x = np.linspace(x0, x1, int(bins) + 1)
-    edges_y = np.linspace(y0, y1, int(bins) + 1)
-    hists = {}
-    for r, (_, group) in enumerate(rows):
-        for name, frames in group.items():
-            per_hand = []
-            for j in (left, right):
-                h, _, _ = np.histogram2d(frames[:, j, 0], frames[:, j, 1], [edges_x, edges_y])
-                per_hand.append(h.T / len(frames))  # rows: y bins, columns: x bins
-            hists[r, name] = per_hand
-    vmax = max(float(h.max()) for pair in hists.values() for h in pair) or 1.0
-    norm = PowerNorm(gamma=0.5, vmin=0.0, vmax=vmax)
+    x0, x1, y0, y1 = hists.limits
+    norm = PowerNorm(gamma=0.5, vmin=0.0, vmax=hists.vmax)
     pairs, _, _ = _bones()
     body_pairs = [(p, c) for p, c in pairs if c <= 6]
 
     panel = 2.6
     legend_px = 36
+    rows, names = hists.rows, hists.names
     fig = _new_figure(panel * 100 * len(names), panel * 100 * len(rows) + legend_px + 30)
     axes = fig.subplots(len(rows), len(names), squeeze=False)
-    for r, (row_label, group) in enumerate(rows):
+    for r, row_label in enumerate(rows):
         for c, name in enumerate(names):
             ax = axes[r][c]
-            frames = group[name]
-            _style_pose_axes(ax, limits)
-            mean = frames.mean(axis=0)
+            _style_pose_axes(ax, hists.limits)
+            mean = hists.mean_poses[r, c]
             for p, q in body_pairs:
                 ax.plot(mean[[p, q], 0], mean[[p, q], 1], color="#bbbbbb", lw=2, zorder=1)
-            for h, cmap in zip(hists[r, name], ("Reds", "Blues"), strict=True):
+            for h, cmap in zip(hists.fractions[r, c], ("Reds", "Blues"), strict=True):
                 ax.pcolormesh(
-                    edges_x,
-                    edges_y,
+                    hists.edges_x,
+                    hists.edges_y,
                     np.ma.masked_equal(h, 0.0),
                     cmap=cmap,
                     norm=norm,
@@ -443,13 +525,12 @@ def hand_heatmap(
             ax.text(
                 0.02,
                 0.02,
-                f"{len(frames)} frames",
+                f"{hists.frames[r, c]} frames",
                 transform=ax.transAxes,
                 fontsize=7,
                 color="#777777",
                 va="bottom",
             )
-    label = "wrist" if joint == "wrist" else "hand root"
     fig.legend(
         handles=[
             Patch(color=_LEFT, label=f"left {label}"),
@@ -471,7 +552,6 @@ def hand_heatmap(
         top=0.9 if title else 0.94,
     )
     fig.savefig(path)
-    return path
 
 
 def speed_histogram(

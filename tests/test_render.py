@@ -150,6 +150,44 @@ def test_hand_heatmap_png(tmp_path: Path) -> None:
         assert two_rows.size[1] > one_row.size[1]
 
 
+def test_hand_histograms_are_pure_maths(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The numbers behind the heatmap, without matplotlib: a hand held still fills one bin."""
+
+    def no_matplotlib() -> None:
+        raise AssertionError("hand_histograms must not need matplotlib")
+
+    monkeypatch.setattr(render, "_require_matplotlib", no_matplotlib)
+    still = np.repeat(_clip(1, seed=5), 12, axis=0)  # 12 identical frames
+    moving = _clip(20, seed=6)
+    hists = render.hand_histograms(
+        {"still": still, "moving": moving}, truth_by_name={"moving": moving, "still": still},
+        bins=10,
+    )  # fmt: skip
+    assert hists.rows == ("generated", "truth") and hists.names == ("still", "moving")
+    assert hists.fractions.shape == (2, 2, 2, 10, 10)
+    assert hists.mean_poses.shape == (2, 2, 52, 2)
+    assert hists.frames.tolist() == [[12, 20], [12, 20]]
+    np.testing.assert_array_equal(hists.fractions[0], hists.fractions[1])  # truth = generated
+    assert hists.edges_x.shape == hists.edges_y.shape == (11,)
+    x0, x1, y0, y1 = hists.limits
+    assert x1 - x0 == pytest.approx(y1 - y0)  # square panels
+    assert (hists.edges_x[0], hists.edges_x[-1]) == (x0, x1)
+    # Every frame of the still speaker falls in the one bin holding its wrist: fraction 1.
+    rel = still[0]  # PATS joints are neck-relative already; joint 0 holds the neck
+    for hand, joint in enumerate((6, 3)):  # left wrist, right wrist
+        h = hists.fractions[0, 0, hand]
+        assert h.sum() == pytest.approx(1.0) and h.max() == pytest.approx(1.0)
+        iy, ix = np.unravel_index(np.argmax(h), h.shape)  # rows are y bins
+        assert hists.edges_x[ix] <= rel[joint, 0] <= hists.edges_x[ix + 1]
+        assert hists.edges_y[iy] <= rel[joint, 1] <= hists.edges_y[iy + 1]
+    np.testing.assert_allclose(hists.mean_poses[0, 1, 1:], moving.mean(0)[1:])
+    assert hists.mean_poses[0, 1, 0].tolist() == [0.0, 0.0]  # neck-relative
+    assert hists.vmax == 1.0
+    assert 0.0 < hists.fractions[0, 1].sum(axis=(-1, -2)).min() <= 1.0  # a share of the frames
+    with pytest.raises(ConfigError, match="bins"):
+        render.hand_histograms({"a": still}, bins=1)
+
+
 def test_hand_heatmap_bad_input(tmp_path: Path) -> None:
     with pytest.raises(PoseError):
         render.hand_heatmap({}, tmp_path / "h.png")
