@@ -113,7 +113,8 @@ def test_a_run_can_be_reported_for_a_subset_of_its_strategies(small_run, monkeyp
 
 def test_adapter_speakers_are_scored_through_their_adapters(small_run):
     from personalize.agent import Agent
-    from personalize.benchmark.protocol import _evaluate_all, load_benchmark_data
+    from personalize.benchmark.protocol import load_benchmark_data
+    from personalize.continual import Task, score_learned
     from personalize.evaluation import evaluate_model
 
     out, _ = small_run
@@ -122,7 +123,7 @@ def test_adapter_speakers_are_scored_through_their_adapters(small_run):
     agent.path = None
     (name, train, test), *_ = data.targets
     agent.learn_speaker(name, train.subset(minutes=1, seed=0), "adapter", iterations=20, lr=1e-2)
-    row, _ = _evaluate_all(agent, [(name, test)], 1)
+    row, _ = score_learned(agent, [Task(name, train, test)], 1)
     assert row["pck"][0] == pytest.approx(agent.evaluate(test, speaker=name)["pck"])
     # The same style row through the shared weights alone scores differently.
     shared = evaluate_model(agent.model, agent.stats, test, agent.registry.get(name).row)
@@ -230,3 +231,21 @@ def test_records_of_older_runs_report_with_blank_cells(small_run, tmp_path):
     )
     write_report(old, tmp_path)  # no crash, no data: no plots of poses
     assert "| finetune |" in (tmp_path / "report.md").read_text()
+
+
+def test_the_source_folder_records_its_key_and_refuses_another(small_run, tmp_path):
+    import shutil
+
+    from personalize.benchmark.protocol import _source_agent, load_benchmark_data, source_key
+    from personalize.source_cache import KEY_FILE, read_key
+
+    out, _ = small_run
+    config = BenchmarkConfig(**SMALL)
+    assert read_key(out / "source") == source_key(config).to_json()
+    shutil.copytree(out / "source", tmp_path / "source")
+    other = BenchmarkConfig(**{**SMALL, "corpus_seed": 1})
+    with pytest.raises(ConfigError, match="other settings"):
+        _source_agent(other, load_benchmark_data(config), tmp_path, progress=False)
+    (tmp_path / "source" / KEY_FILE).unlink()  # a run made before the key was recorded
+    agent = _source_agent(config, load_benchmark_data(config), tmp_path, progress=False)
+    assert agent.history == _source_agent(config, None, out, progress=False).history

@@ -29,11 +29,13 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from personalize.continual import R_METRICS, Task, continual_run, r_matrices
 from personalize.data.experience import WINDOW, Experience
 from personalize.errors import ConfigError, DataError
 
-METRICS = ("pck", "fid", "l1", "w1_speed", "bc", "diversity", "grounding_pck", "grounding_bc")
-"""Metrics recorded in R matrices (cells recorded before issue 11 hold only the first four)."""
+METRICS = R_METRICS
+"""Metrics recorded in R matrices (:data:`personalize.continual.R_METRICS`; cells recorded
+before issue 11 hold only the first four)."""
 
 BASELINE_FORMAT = 1
 """Version of the ``baselines/seed<k>.json`` records; a file of another version is redone."""
@@ -144,26 +146,56 @@ def _write_json(path: Path, value) -> None:
     atomic_write(path, json.dumps(value, indent=2, sort_keys=True).encode())
 
 
-def _source_agent(config: BenchmarkConfig, data: BenchmarkData, out: Path, progress: bool):
-    from personalize.agent import Agent
+def source_key(config: BenchmarkConfig):
+    """The :class:`~personalize.source_cache.SourceKey` of a run's source model."""
+    from personalize import synthetic
+    from personalize.source_cache import SourceKey
 
-    path = out / "source"
-    if (path / "manifest.json").is_file():
-        return Agent.load(path, device="cpu")
-    agent = Agent.pretrain(
-        data.source_train,
+    synthetic_data = config.data is None
+    return SourceKey(
+        corpus={"seed": config.corpus_seed, **config.corpus_sizes} if synthetic_data else {},
+        generator_version=synthetic.GENERATOR_VERSION if synthetic_data else None,
+        data=config.data,
+        speaker=config.source,
         preset=config.preset,
         iterations=config.pretrain_iterations,
         seed=config.corpus_seed,
-        validation=data.source_test,
-        progress="pretraining the source model" if progress else False,
         keep_inputs_minutes=0,  # the published protocol: nothing of the source is kept
     )
-    tmp = out / "source.partial"
-    shutil.rmtree(tmp, ignore_errors=True)
-    agent.save(tmp)
-    tmp.rename(path)
-    return Agent.load(path)
+
+
+def _source_agent(config: BenchmarkConfig, data: BenchmarkData, out: Path, progress: bool):
+    """The run's source agent in ``out/source``, pretrained once (:mod:`personalize.source_cache`).
+
+    Raises:
+        ConfigError: if ``out/source`` holds a source model made with other settings (e.g.
+            by an older corpus generator): its cells would not be this configuration's.
+    """
+    from personalize.agent import Agent
+    from personalize.source_cache import cached_source, matches, read_key
+
+    path = out / "source"
+    key = source_key(config)
+    if read_key(path) is not None and not matches(path, key):
+        raise ConfigError(
+            f"{path} holds a source model pretrained with other settings (another corpus "
+            "generator?); use a new --out"
+        )
+
+    def pretrain() -> Agent:
+        return Agent.pretrain(
+            data.source_train,
+            preset=config.preset,
+            iterations=config.pretrain_iterations,
+            seed=config.corpus_seed,
+            validation=data.source_test,
+            progress="pretraining the source model" if progress else False,
+            keep_inputs_minutes=key.keep_inputs_minutes,
+        )
+
+    # Runs made before the key was recorded have none: config.json already says what it is.
+    agent, _ = cached_source(path, key, pretrain, device="cpu", unkeyed=True)
+    return agent
 
 
 def _baselines(config: BenchmarkConfig, data: BenchmarkData, out: Path, seed: int) -> dict:
@@ -192,25 +224,6 @@ def _baselines(config: BenchmarkConfig, data: BenchmarkData, out: Path, seed: in
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_json(path, record)
     return record
-
-
-def _evaluate_all(agent, learned: list[tuple[str, Experience]], m: int):
-    """One row of every R matrix (NaN for speakers not learned yet) and the generated poses."""
-    from personalize.evaluation import evaluation_windows, score_windows
-    from personalize.inference import generate_for_windows
-
-    row = {k: [float("nan")] * m for k in METRICS}
-    poses = {}
-    for j, (name, test) in enumerate(learned):
-        spk_row = agent.registry.get(name).row
-        generator = agent.generator_for(name)  # adapter speakers generate through their adapter
-        windows = evaluation_windows(test)
-        pred = generate_for_windows(agent.model, agent.stats, windows, spk_row, generator)
-        scores = score_windows(pred, windows, agent.stats)  # what evaluate_model returns
-        for k in METRICS:
-            row[k][j] = float(scores[k])
-        poses[name] = pred.reshape(-1, 52, 2)
-    return row, poses
 
 
 def run_cell(
@@ -248,45 +261,56 @@ def run_cell(
     settings.setdefault("seed", seed)
     if config.iterations is not None:
         settings.setdefault("iterations", config.iterations)
-    for i, (name, train, _) in enumerate(data.targets):
-        if i < len(steps):
-            continue
-        if name in agent.registry and i >= len(steps):
-            # Learned and committed, but the step record was lost in a crash: redo cleanly.
-            agent.rollback(agent.history[-2]["version"])
-        subset = train.subset(minutes=config.minutes, seed=seed)
-        label = f"{strategy} seed {seed}: {name} ({i + 1}/{m})" if progress else False
-        report = agent.learn_speaker(
-            name, subset, strategy=strategy, progress=label, holdout=config.holdout, **settings
-        )
-        learned = [(n, t) for n, _, t in data.targets[: i + 1]]
-        row, poses = _evaluate_all(agent, learned, m)
-        np.savez_compressed(cell_dir / f"poses_exp{i}.npz", **poses)
+    settings["holdout"] = config.holdout
+    # Every strategy learns a target from the same seed's subset (the baselines' too).
+    tasks = [
+        Task(name, train.subset(minutes=config.minutes, seed=seed), test)
+        for name, train, test in data.targets
+    ]
+    if len(steps) < m and tasks[len(steps)].name in agent.registry:
+        # Learned and committed, but the step record was lost in a crash: redo cleanly.
+        agent.rollback(agent.history[-2]["version"])
+
+    def record(step) -> None:
+        report = step.report
+        np.savez_compressed(cell_dir / f"poses_exp{step.index}.npz", **step.poses)
         steps.append(
             {
-                "speaker": name,
+                "speaker": step.task.name,
                 "seconds": report.seconds,
                 "iterations": report.iterations,
                 "losses": report.losses,
                 "memory_bytes": report.memory_bytes,
-                "keeps": agent.registry.get(name).memory_kind,
+                "keeps": agent.registry.get(step.task.name).memory_kind,
                 "config": report.config,
-                "row": row,
+                "row": step.row,
             }
         )
         _write_json(cell_dir / "steps.json", steps)
+
+    def label(i: int, task: Task) -> str:
+        return f"{strategy} seed {seed}: {task.name} ({i + 1}/{m})"
+
+    continual_run(
+        agent,
+        tasks,
+        strategy,
+        settings,
+        done=[s["row"] for s in steps],
+        label=label if progress else None,
+        on_step=record,
+    )
     return _finish_cell(strategy, seed, data, steps, done, agent_dir)
 
 
 def _finish_cell(strategy, seed, data, steps, done: Path, agent_dir: Path) -> dict:
+    m = len(data.targets)
     record = {
         "strategy": strategy,
         "seed": seed,
         "speakers": [n for n, _, _ in data.targets],
         # steps recorded before a metric existed have no row of it: NaN (a blank cell)
-        "R": {
-            k: [s["row"].get(k, [float("nan")] * len(data.targets)) for s in steps] for k in METRICS
-        },
+        "R": {k: r.tolist() for k, r in r_matrices([s["row"] for s in steps], m).items()},
         "seconds": [s["seconds"] for s in steps],
         "memory_bytes": steps[-1]["memory_bytes"],
         "keeps": steps[-1]["keeps"],

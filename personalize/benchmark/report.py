@@ -9,8 +9,11 @@ import numpy as np
 
 from personalize import metrics
 from personalize.benchmark.protocol import PUBLISHED
-
-LOWER_IS_BETTER = {"fid", "l1", "w1_speed"}
+from personalize.continual import (  # noqa: F401 - LOWER_IS_BETTER: its old import path
+    LOWER_IS_BETTER,
+    higher_is_better,
+    plot_forgetting,
+)
 
 BASELINE_ROWS = ("median", "retrieval", "source", "truth")
 """Baseline rows of the tables (``truth``: the motion scores of the real poses)."""
@@ -29,9 +32,8 @@ def cell_scores(cell: dict) -> dict[str, float]:
     out: dict[str, float] = {}
     for key, rows in cell["R"].items():
         r = np.array(rows, dtype=np.float64)
-        higher = key not in LOWER_IS_BETTER
         out[f"final_{key}"] = metrics.average_final(r)
-        out[f"forget_{key}"] = metrics.average_forgetting(r, higher_is_better=higher)
+        out[f"forget_{key}"] = metrics.average_forgetting(r, higher_is_better=higher_is_better(key))
     out["seconds"] = float(np.sum(cell["seconds"]))
     out["memory_bytes"] = float(cell["memory_bytes"])
     return out
@@ -236,12 +238,10 @@ def _plots(result: dict, out: Path, data) -> list[Path]:
         if cell["seed"] != first_seed:
             continue
         name, speakers = cell["strategy"], cell["speakers"]
-        r = np.array(cell["R"]["pck"], dtype=np.float64)
-        curve = metrics.forgetting_curve(r, higher_is_better=True)
-        curves = {spk: curve[:, j] for j, spk in enumerate(speakers)}
         made.append(
-            render.forgetting_plot(
-                curves, plot_dir / f"forgetting_{name}.png",
+            plot_forgetting(
+                np.array(cell["R"]["pck"], dtype=np.float64), speakers,
+                plot_dir / f"forgetting_{name}.png",
                 experiences=[f"after {s}" for s in speakers],
                 title=f"{name}: PCK kept, (1 − forgetting) %",
             )
