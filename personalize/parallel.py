@@ -1,8 +1,10 @@
 """Learning many adapter speakers in parallel, on one machine or across a torchrun job.
 
 Adapters are independent: each speaker is learned from the same frozen base, so N speakers are
-N independent jobs that each write a speaker pack; the packs are then merged into the agent
-under its lock, all or nothing (:meth:`Agent.import_speakers`).
+N independent jobs that each write a speaker pack (:mod:`personalize.packs`, the format); the
+packs are then merged into the agent under its lock, all or nothing
+(:meth:`Agent.import_speakers <personalize.agent.Agent.import_speakers>`). Names the agent
+already knows are refused before anything is learned.
 
 One machine, K worker processes::
 
@@ -11,10 +13,11 @@ One machine, K worker processes::
 Several machines (or ranks), one speaker group per rank, packs written to a shared folder and
 merged by rank 0 once every rank is done::
 
-    torchrun --nnodes 2 --nproc_per_node 8 -m personalize.packs AGENT_DIR --data DIR \\
+    torchrun --nnodes 2 --nproc_per_node 8 -m personalize.parallel AGENT_DIR --data DIR \\
         --packs SHARED/packs --merge
 
-(Ranks only synchronize at the end through a ``torch.distributed`` barrier; gloo suffices.)
+(Ranks only synchronize at the end through a ``torch.distributed`` barrier; gloo suffices.
+``-m personalize.packs`` runs the same command line, as it did before this module existed.)
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from personalize.errors import DataError
+from personalize.errors import ConfigError, DataError
 
 
 @dataclass(frozen=True)
@@ -62,6 +65,27 @@ def learn_pack(job: PackJob) -> str:
     )
     agent.export_speaker(job.speaker, job.pack)
     return job.pack
+
+
+def check_new_speakers(agent_dir: str | Path, names: Sequence[str]) -> None:
+    """Refuse, before anything is learned, names that are invalid or that the agent knows.
+
+    Reads only the agent's manifest (no weights). The merge would refuse them anyway, but only
+    after every adapter was trained.
+
+    Raises:
+        ConfigError: naming the invalid or known speakers.
+        AgentStorageError: if ``agent_dir`` is not a readable agent.
+    """
+    from personalize.registry import validate_speaker_name
+    from personalize.storage import read_manifest
+
+    for name in names:
+        validate_speaker_name(name)
+    known = read_manifest(Path(agent_dir)).current.registry.names()
+    taken = [n for n in names if n in known]
+    if taken:
+        raise ConfigError(f"the agent already knows {', '.join(taken)}; nothing was learned")
 
 
 def plan_jobs(
@@ -110,10 +134,14 @@ def add_speakers(
     speakers: Sequence[str] | None = None,
     **settings,
 ):
-    """Learn every speaker of ``data_dir`` as an adapter (in parallel) and merge them.
+    """Learn every speaker of ``data_dir`` (or the named ``speakers``) as an adapter, in
+    parallel, and merge them into the agent as one new version.
 
     Returns:
         The new registry records, in name order.
+
+    Raises:
+        ConfigError: before any training, if a name is invalid or already known to the agent.
     """
     import tempfile
 
@@ -123,6 +151,7 @@ def add_speakers(
     with tempfile.TemporaryDirectory(prefix="packs-") as tmp:
         jobs = plan_jobs(agent_dir, data_dir, packs_dir or tmp, speakers, workers=workers,
                          **settings)  # fmt: skip
+        check_new_speakers(agent_dir, [job.speaker for job in jobs])
         packs = learn_packs(jobs, workers)
         with agent_lock(Path(agent_dir)):
             agent = Agent.load(agent_dir)
@@ -130,7 +159,7 @@ def add_speakers(
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``torchrun … -m personalize.packs``: each rank learns its share of the speakers."""
+    """``torchrun … -m personalize.parallel``: each rank learns its share of the speakers."""
     import torch.distributed as dist
 
     parser = argparse.ArgumentParser(description="Learn adapter speaker packs, one group a rank.")
@@ -150,6 +179,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.iterations is not None:
         settings["iterations"] = args.iterations
     jobs = plan_jobs(args.agent_dir, args.data, args.packs, minutes=args.minutes, **settings)
+    if args.merge:
+        check_new_speakers(args.agent_dir, [job.speaker for job in jobs])
     mine = jobs[rank::world]
     for job in mine:
         learn_pack(job)

@@ -1,4 +1,5 @@
-"""Parallel learning of adapter speakers: worker processes and a 2-rank torchrun job."""
+"""Parallel learning of adapter speakers (worker processes, a 2-rank torchrun job) and the
+speaker-pack format they exchange."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ import sys
 
 import pytest
 
-from personalize import Agent, synthetic
+from personalize import Agent, parallel, synthetic
 from personalize.data.speaker_dir import load_speaker
-from personalize.packs import add_speakers
+from personalize.errors import AgentStorageError, ConfigError
+from personalize.parallel import add_speakers
 
 SETTINGS = dict(iterations=4, seed=0)
 
@@ -54,19 +56,77 @@ def test_two_workers_give_the_sequential_registry(tiny_agent_dir, data_dir, sequ
     assert _registry(agent) == sequential
 
 
-def test_a_failed_pack_merges_nothing(tiny_agent_dir, data_dir, tmp_path):
-    from personalize.errors import ConfigError
-
+def test_known_speakers_are_refused_before_any_training(
+    tiny_agent_dir, data_dir, tmp_path, monkeypatch
+):
     path = tmp_path / "agent"
     shutil.copytree(tiny_agent_dir, path)
     agent = Agent.load(path, device="cpu")
     agent.learn_speaker("maher", load_speaker(data_dir, "maher", "train"), strategy="adapter",
                         **SETTINGS)  # fmt: skip
     before = Agent.load(path).version
-    with pytest.raises(ConfigError, match="already exists"):
-        add_speakers(path, data_dir, workers=1, **SETTINGS)  # maher exists already
+
+    def no_training(job):
+        raise AssertionError(f"trained {job.speaker} although maher is known")
+
+    monkeypatch.setattr(parallel, "learn_pack", no_training)
+    with pytest.raises(ConfigError, match="already knows maher; nothing was learned"):
+        add_speakers(path, data_dir, workers=1, **SETTINGS)
+    with pytest.raises(ConfigError, match="already knows maher"):
+        parallel.main([str(path), "--data", str(data_dir), "--packs", str(tmp_path / "p"),
+                       "--merge"])  # fmt: skip
     after = Agent.load(path, device="cpu")
     assert after.version == before and [s.name for s in after.speakers][-1] == "maher"
+
+
+def test_a_failed_pack_merges_nothing(tiny_agent_dir, data_dir, tmp_path, monkeypatch):
+    path = tmp_path / "agent"
+    shutil.copytree(tiny_agent_dir, path)
+    before = Agent.load(path).version
+    real = parallel.learn_pack
+
+    def second_one_breaks(job):
+        if job.speaker == "chemistry":
+            return real(job)
+        (tmp_path / "broken.safetensors").write_bytes(b"not a pack")
+        return str(tmp_path / "broken.safetensors")
+
+    monkeypatch.setattr(parallel, "learn_pack", second_one_breaks)
+    with pytest.raises(AgentStorageError, match="broken.safetensors"):
+        add_speakers(path, data_dir, workers=1, speakers=["chemistry", "maher"], **SETTINGS)
+    after = Agent.load(path, device="cpu")
+    assert after.version == before and len(after.speakers) == 1
+
+
+def test_the_pack_format_and_its_old_import_path(tiny_agent, tiny_agent_dir, tiny_corpus, tmp_path):
+    from personalize import packs
+
+    target = tiny_corpus.targets[0]
+    tiny_agent.learn_speaker(target.name, target.train.subset(minutes=1), strategy="adapter",
+                             license="test", **SETTINGS)  # fmt: skip
+    pack = tiny_agent.export_speaker(target.name, tmp_path / "p.safetensors")
+    card, tensors = packs.read_pack(pack)
+    assert card.speaker == target.name and card.license == "test" and "style" in tensors
+    # Imports are one transaction: a refused commit leaves the agent in memory as it was.
+    shutil.copytree(tiny_agent_dir, tmp_path / "agent")
+    fresh = Agent.load(tmp_path / "agent", device="cpu")
+    writer = Agent.load(tmp_path / "agent", device="cpu")
+    writer.rollback(1)
+    names, rows = fresh.registry.names(), fresh.model.num_speakers
+    with pytest.raises(AgentStorageError, match="changed on disk"):
+        fresh.import_speakers([pack])
+    assert fresh.registry.names() == names and fresh.model.num_speakers == rows
+    assert fresh.adapters == {}
+    # The fingerprint check (one for both import paths) names both fingerprints.
+    other = Agent.load(tmp_path / "agent", device="cpu")
+    shared = next(p for n, p in other.model.generator.named_parameters() if n.startswith("output"))
+    shared.data += 1.0  # another base: the shared weights differ
+    for call in (lambda: other.import_speaker(pack), lambda: other.import_speakers([pack])):
+        with pytest.raises(ConfigError, match=f"another base model .*{card.base_fingerprint[:12]}"):
+            call()
+    with pytest.deprecated_call():
+        from personalize.packs import add_speakers as old
+    assert old is add_speakers
 
 
 @pytest.mark.slow
