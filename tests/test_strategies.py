@@ -21,9 +21,18 @@ from personalize.errors import ConfigError
 from personalize.training import HOOKS, GanLoop, LoopConfig, LoopPlugin
 from strategies.base import Strategy, StrategyConfig
 
+BUILTIN_MODULES = ("strategies.", "personalize.strategies.")
 BUILTINS = sorted(
-    name for name, cls in strategies.available().items() if cls.__module__.startswith("strategies.")
+    name
+    for name, cls in strategies.available().items()
+    if cls.__module__.startswith(BUILTIN_MODULES)
 )
+PUBLISHED = {
+    "finetune", "minegan", "replay", "mergan-jtr", "mergan-ra", "joint",  # the baselines
+    "diffgan", "cdiffgan",  # the thesis's methods
+    "adapter",  # the SDK's own: a private adapter per speaker
+}  # fmt: skip
+"""Every built-in strategy (SPEC 5 and docs/strategies.md): the registry holds these, no more."""
 TINY = dict(iterations=4, batch_size=8)
 """Settings of the smoke runs: a few iterations on small batches."""
 PCK_SETTINGS = dict(iterations=60, batch_size=16, lr=1e-2)
@@ -34,10 +43,13 @@ PCK_ITERATIONS = {"mergan-ra": 200}
 PCK_XFAIL = {
     "minegan": (
         "MineGAN has no paired loss (no L_rec by definition) and D scores pose velocities, so "
-        "nothing pulls the rest pose to the new speaker: measured PCK 0.333 -> 0.20 (60 its, "
-        "lr 1e-2) and -> 0.31 (300 its, lr 1e-3) on the tiny corpus"
+        "nothing pulls the rest pose to the new speaker: measured on the tiny corpus (60 its, "
+        "batch 16, lr 1e-2) PCK 0.191 for the source -> 0.152, 0.181, 0.134 with seeds 0, 1, "
+        "2, and FID, W1 speed and W1 accel do not improve consistently either"
     ),
 }
+"""Strategies known to fail the PCK check, as strict xfails: should one start to pass, the
+run fails and the entry must go (the expectation is stale, e.g. after a fix)."""
 
 
 class FlagHooks(LoopPlugin):
@@ -75,8 +87,7 @@ def _rows(agent) -> np.ndarray:
 
 
 def test_every_published_strategy_is_registered():
-    expected = {"finetune", "minegan", "replay", "mergan-jtr", "mergan-ra", "joint"}
-    assert expected <= set(BUILTINS)
+    assert set(BUILTINS) == PUBLISHED
 
 
 @pytest.mark.parametrize("name", BUILTINS)
@@ -186,7 +197,7 @@ def source_pck(tiny_agent_session, tiny_corpus):
 
 def _pck_cases() -> list:
     return [
-        pytest.param(n, marks=pytest.mark.xfail(reason=PCK_XFAIL[n], strict=False))
+        pytest.param(n, marks=pytest.mark.xfail(reason=PCK_XFAIL[n], strict=True))
         if n in PCK_XFAIL
         else n
         for n in BUILTINS
