@@ -10,17 +10,24 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
-import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict
 
 from personalize.batching import WindowBank
-from personalize.data.experience import WINDOW, Experience, Windows
+from personalize.data.experience import Experience
 from personalize.data.poses import PoseStats
+from personalize.memory import Keeps, SpeakerMemory
 from personalize.model import GestureModel
 from personalize.training import GanLoop, LoopConfig, LoopPlugin
 
-Keeps = Literal["nothing", "inputs", "real data"]
+__all__ = [
+    "Keeps",
+    "LearningContext",
+    "SpeakerMemory",  # lives in personalize.memory (the agent's saved state); re-exported
+    "Strategy",
+    "StrategyConfig",
+    "StrategyOutcome",
+]
 
 
 class StrategyConfig(BaseModel):
@@ -61,45 +68,6 @@ class StrategyConfig(BaseModel):
             adv_ramp=0.0,  # the pretrained discriminator is reused: no ramp needed
         )
         return LoopConfig(**{**base, **overrides})
-
-
-@dataclass
-class SpeakerMemory:
-    """What the agent keeps for one learned speaker (never more than its strategy allows)."""
-
-    speaker: str
-    row: int
-    kind: Keeps
-    tensors: dict[str, np.ndarray] = field(default_factory=dict)
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes of the stored tensors."""
-        return int(sum(a.nbytes for a in self.tensors.values()))
-
-    @classmethod
-    def of_experience(
-        cls, speaker: str, row: int, kind: Keeps, experience: Experience
-    ) -> SpeakerMemory:
-        """What ``kind`` allows of ``experience``: its whole non-overlapping windows (the
-        distinct data, not the hop-5 training views), inputs only unless ``"real data"``."""
-        if kind == "nothing":
-            return cls(speaker, row, kind)
-        w = experience.windows(hop=WINDOW)
-        tensors = {"audio": w.audio}
-        if w.text is not None:
-            tensors["text"] = w.text
-        if kind == "real data":
-            tensors["poses"] = w.poses
-        return cls(speaker, row, kind, tensors)
-
-    def windows(self) -> Windows:
-        """The stored windows (poses zero-filled when only inputs are kept)."""
-        audio = self.tensors["audio"]
-        poses = self.tensors.get("poses")
-        if poses is None:
-            poses = np.zeros((len(audio), 64, 52, 2), np.float32)
-        return Windows(audio=audio, poses=poses, text=self.tensors.get("text"))
 
 
 @dataclass
