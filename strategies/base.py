@@ -111,6 +111,13 @@ class LearningContext:
             device=self.device,
         )
 
+    def memory_bank(self, memory: SpeakerMemory) -> WindowBank:
+        """An old speaker's kept real windows as a bank (real data, not the current speaker)."""
+        centers = self.model.mode_centers.cpu().numpy()
+        return WindowBank(
+            memory.windows(), self.stats, memory.row, centers, current=False, device=self.device
+        )
+
 
 @dataclass
 class StrategyOutcome:

@@ -7,7 +7,9 @@ C-DiffGAN learns speaker j after speakers 1..j-1 without keeping any of their po
   and fills the rest with old speakers' input windows, whose targets are pseudo poses
   G_{j-1}(X_old, e) of the frozen previous generator.
 - L_ccf = ‖G_j(X_old, e) − G_{j-1}(X_old, e)‖₁ on those windows (crossmodal alignment).
-- D and L_adv see only the new speaker's real samples; L_rec and L_ccf cover all samples.
+- D and L_adv see only the new speaker's real samples (the only ``Batch.adversarial`` rows);
+  L_rec covers all samples, L_ccf the remembered ones (the rows that are not
+  ``Batch.current``), L_diff the new speaker's (``Batch.current``).
 - Total: L_gen (L_rec + L_adv + L_mix + L_id) + L_diffgan (L_diff + L_shift) + L_ccf.
 
 Notes on the implementation:
@@ -17,7 +19,10 @@ Notes on the implementation:
 - Pseudo poses come from G_{j-1} with zero noise, its deterministic output — the poses users
   get from it. With the L1 reconstruction loss, L_rec on a remembered row equals L_ccf, so the
   two terms (both in the definition) give remembered rows twice the weight of L_ccf alone.
-- Old speakers' windows are drawn uniformly from all remembered windows.
+- The new speaker's share is ``batch_size // j`` (``new_speaker_rows(..., rule="floor")``),
+  with no minimum of one row: with more speakers in play than rows, batches hold no
+  new-speaker row. Old speakers' windows are drawn uniformly from all remembered windows
+  (``SizeWeightedMix``).
 - Pseudo poses are computed once per remembered window when learning starts (G_{j-1} is frozen
   and deterministic, so they are the values a per-draw computation gives), and the frozen audio
   encoder's features of every window are computed once too. Neither changes what is learned;
@@ -29,8 +34,14 @@ from __future__ import annotations
 import torch
 from pydantic import Field
 
-from personalize.batching import Batch, WindowBank, merge_batches
-from personalize.model import assign_modes
+from personalize.batching import (
+    Batch,
+    Rehearsal,
+    SizeWeightedMix,
+    WindowBank,
+    new_speaker_rows,
+    pseudo_targets,
+)
 from personalize.training import GanLoop, GeneratorOutput, LoopPlugin
 from strategies.base import LearningContext, StrategyOutcome
 from strategies.diffgan import DiffGAN, DiffGANConfig
@@ -50,7 +61,11 @@ def ccf_loss(current: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
 
 
 class CrossmodalAlignment(LoopPlugin):
-    """Adds L_ccf on the remembered (non-real) rows of each G step."""
+    """Adds L_ccf on the remembered rows of each G step: every row not of the current speaker.
+
+    Those rows' targets are G_{j-1}'s pseudo poses (:class:`Reminiscences`), so the term is
+    ‖G_j(X_old, e) − G_{j-1}(X_old, e)‖₁.
+    """
 
     def __init__(self, weight: float):
         self.weight = weight
@@ -58,7 +73,7 @@ class CrossmodalAlignment(LoopPlugin):
     def g_losses(
         self, loop: GanLoop, batch: Batch, output: GeneratorOutput
     ) -> dict[str, torch.Tensor]:
-        old = ~batch.real
+        old = ~batch.current
         if not bool(old.any()) or self.weight == 0:
             return {}
         return {"ccf": self.weight * ccf_loss(output.poses[old], batch.target[old])}
@@ -77,39 +92,21 @@ class Reminiscences:
         self.previous = ctx.previous
         centers = ctx.model.mode_centers.cpu().numpy()
         self.banks = [
-            WindowBank(m.windows(), ctx.stats, m.row, keep_poses=False, real=False,
-                       device=ctx.device)
+            WindowBank(m.windows(), ctx.stats, m.row, keep_poses=False, adversarial=False,
+                       current=False, device=ctx.device)
             for m in ctx.memory.values()
             if "audio" in m.tensors and m.row in ctx.old_rows
         ]  # fmt: skip
         for bank in self.banks:
-            self._relabel(bank, centers, chunk)
-        sizes = torch.tensor([len(b) for b in self.banks], dtype=torch.float64)
-        self.weights = sizes / sizes.sum() if self.banks else sizes
-
-    @torch.no_grad()
-    def _relabel(self, bank: WindowBank, centers, chunk: int) -> None:
-        """Pseudo targets G_{j-1}(X_old, e) (zero noise) and their mode labels."""
-        every = bank.all()
-        pseudo = torch.cat([
-            self.previous.generator(part.audio, part.speaker, part.text)[0]
-            for part in (every.select(slice(i, i + chunk)) for i in range(0, len(every), chunk))
-        ])  # fmt: skip
-        modes = torch.from_numpy(assign_modes(pseudo.cpu().numpy(), centers))
-        bank.set_targets(pseudo, modes.to(pseudo.device))
+            bank.set_targets(*pseudo_targets(self.previous.generator, bank.all(), centers, chunk))
+        self.mix = SizeWeightedMix(self.banks) if self.banks else None
 
     def __len__(self) -> int:
         return len(self.banks)
 
     def sample(self, n: int, generator: torch.Generator) -> Batch:
         """``n`` remembered windows with their pseudo targets G_{j-1}(X_old, e)."""
-        which = torch.multinomial(self.weights, n, True, generator=generator)
-        parts = [
-            bank.sample(int((which == i).sum()), generator)
-            for i, bank in enumerate(self.banks)
-            if int((which == i).sum())
-        ]
-        return merge_batches(parts)
+        return self.mix.sample(n, generator)
 
 
 @register
@@ -124,16 +121,9 @@ class CDiffGAN(DiffGAN):
         bank = ctx.new_bank()
         memories = Reminiscences(ctx)
         self.cache_encoder_features(ctx, bank, *memories.banks)  # frozen by default
-        j = len(memories) + 1
         batch_size = self.config.batch_size
-        n_new = batch_size // j if len(memories) else batch_size
-
-        def draw(loop: GanLoop) -> Batch:
-            new = bank.sample(n_new, loop.sampler)
-            if n_new == batch_size:
-                return new
-            return merge_batches([new, memories.sample(batch_size - n_new, loop.sampler)])
-
+        n_new = new_speaker_rows(batch_size, len(memories) + 1, rule="floor")
+        draw = Rehearsal(bank, memories if len(memories) else None, batch_size, n_new)
         plugins = [*self.plugins(ctx), CrossmodalAlignment(self.config.ccf_weight)]
         loop = self.run_loop(ctx, draw, plugins=plugins)
         return StrategyOutcome(self.config.iterations, loop.history, self.new_memory(ctx))

@@ -19,8 +19,8 @@ New speaker only: it forgets old speakers — that is the point of the baseline.
 
 Departure from the definition: the optimization of z* uses plain gradient descent on the
 per-frame L1 (summed over pose dimensions, averaged over frames) so that one learning rate
-works for both presets; the mask and L_diff are computed on the new speaker's rows only, which
-matters for C-DiffGAN, whose batches also hold remembered inputs.
+works for both presets; the mask and L_diff are computed on the new speaker's rows only
+(``Batch.current``), which matters for C-DiffGAN, whose batches also hold remembered inputs.
 """
 
 from __future__ import annotations
@@ -137,7 +137,11 @@ def diff_loss(z_star: torch.Tensor, z_hat: torch.Tensor, mask: torch.Tensor) -> 
 
 
 class GroundingShift(LoopPlugin):
-    """Adds L_diff to every G step, on the rows of the speaker being learned."""
+    """Adds L_diff to every G step, on the rows of the speaker being learned.
+
+    Those are the ``Batch.current`` rows: never replayed or remembered rows of old speakers,
+    whatever the discriminator is shown.
+    """
 
     def __init__(self, config: DiffGANConfig, block: int):
         self.config = config
@@ -148,7 +152,7 @@ class GroundingShift(LoopPlugin):
     def g_losses(
         self, loop: GanLoop, batch: Batch, output: GeneratorOutput
     ) -> dict[str, torch.Tensor]:
-        rows = batch.real
+        rows = batch.current
         if not bool(rows.any()) or batch.target is None:
             return {}
         gen = loop.model.generator

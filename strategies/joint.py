@@ -20,9 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-import torch
-
-from personalize.batching import Batch, WindowBank, merge_batches
+from personalize.batching import Batch, SpeakerBalancedMix, WindowBank
 from personalize.training import GanLoop
 from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from strategies.registry import register
@@ -34,17 +32,8 @@ class JointConfig(StrategyConfig):
 
 def per_speaker_mix(banks: Sequence[WindowBank], batch_size: int) -> Callable[[GanLoop], Batch]:
     """A batch function giving every bank (speaker) the same chance per row."""
-
-    def draw(loop: GanLoop) -> Batch:
-        which = torch.randint(len(banks), (batch_size,), generator=loop.sampler)
-        parts = [
-            bank.sample(int((which == i).sum()), loop.sampler)
-            for i, bank in enumerate(banks)
-            if int((which == i).sum())
-        ]
-        return merge_batches(parts)
-
-    return draw
+    mix = SpeakerBalancedMix(banks)
+    return lambda loop: mix.sample(batch_size, loop.sampler)
 
 
 @register
@@ -57,13 +46,10 @@ class Joint(Strategy):
 
     def banks(self, ctx: LearningContext) -> list[WindowBank]:
         """The new speaker's bank, then one per old speaker whose memory holds real poses."""
-        centers = ctx.model.mode_centers.cpu().numpy()
         banks = [ctx.new_bank()]
         for memory in ctx.memory.values():
             if memory.kind == "real data" and len(memory.tensors.get("poses", ())):
-                banks.append(
-                    WindowBank(memory.windows(), ctx.stats, memory.row, centers, device=ctx.device)
-                )
+                banks.append(ctx.memory_bank(memory))
         return banks
 
     def learn(self, ctx: LearningContext) -> StrategyOutcome:

@@ -8,11 +8,13 @@ G_{j-1} replays them. For speaker j:
   included), and G_{j-1}(X, e) — the frozen previous generator, generating deterministically as
   the SDK does (noise 0 plus the speaker's latent row) — gives their target poses;
 - **joint training**: each batch mixes the new speaker's real windows with pseudo pairs, and the
-  pseudo pairs are treated as real data by both D and G (``Batch.real`` is True for them, so
-  L_rec, L_adv, L_mix, L_id and the D/P steps cover them, with their old speaker ids). Mode
-  labels of pseudo poses are assigned with the same k-means centers as real poses.
-- **batch composition**: ``batch_size // j`` new-speaker rows with j = 1 + number of old
-  speakers, the rest pseudo pairs (C-DiffGAN's rule); ``new_fraction`` overrides the share.
+  pseudo pairs are treated as real data by both D and G (``Batch.adversarial`` is True for
+  them, so L_rec, L_adv, L_mix, L_id and the D/P steps cover them, with their old speaker ids;
+  ``Batch.current`` is False: they are not the new speaker's rows). Mode labels of pseudo
+  poses are assigned with the same k-means centers as real poses.
+- **batch composition**: 1/j of the rows are the new speaker's with j = 1 + number of old
+  speakers (``new_speaker_rows``, rule ``"share"``: ``int(batch_size / j)``, at least 1), the
+  rest pseudo pairs (C-DiffGAN's 1/j rule); ``new_fraction`` overrides the share.
 
 All generator parameters are trained (old speakers' style rows included). Nothing of old
 speakers is stored. The pseudo pairs' targets are computed once per (window, old speaker) when
@@ -24,14 +26,21 @@ samples fresh noise and class labels; here the condition is speech).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import torch
 from pydantic import Field
 
-from personalize.batching import Batch, WindowBank, merge_batches
+from personalize.batching import (
+    Batch,
+    Rehearsal,
+    WindowBank,
+    merge_batches,
+    new_speaker_rows,
+    pseudo_targets,
+)
 from personalize.model import GestureModel
-from personalize.model.modes import assign_modes
 from personalize.training import GanLoop
 from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from strategies.registry import register
@@ -46,7 +55,11 @@ class MerganJTRConfig(StrategyConfig):
 
 @torch.no_grad()
 def pseudo_batch(
-    previous: GestureModel, inputs: Batch, rows: torch.Tensor, centers: np.ndarray | None
+    previous: GestureModel,
+    inputs: Batch,
+    rows: torch.Tensor,
+    centers: np.ndarray | None,
+    chunk: int = 64,
 ) -> Batch:
     """Pseudo pairs: ``inputs``' audio/text with old speaker ``rows`` and G_{j-1}'s poses.
 
@@ -55,21 +68,23 @@ def pseudo_batch(
         inputs: windows whose inputs are replayed (their targets are ignored).
         rows: ``(B,)`` old speakers' style rows.
         centers: k-means mode centers for the mode labels (None: no labels).
+        chunk: rows per generator pass.
 
     Returns:
-        A batch marked real (D and G treat pseudo pairs as real data).
+        A batch treated as real (``adversarial``: D and G see pseudo pairs as real data) that
+        is not the new speaker's (``current`` False).
     """
-    rows = rows.to(inputs.audio.device)
-    poses = previous.generator(inputs.audio, rows, inputs.text)[0]
-    modes = None
-    if centers is not None:
-        modes = torch.from_numpy(assign_modes(poses.cpu().numpy(), centers)).to(poses.device)
+    device = inputs.audio.device
+    rows = rows.to(device)
+    queries = replace(inputs, speaker=rows, audio_features=None)
+    poses, modes = pseudo_targets(previous.generator, queries, centers, chunk)
     return Batch(
         audio=inputs.audio,
         target=poses,
         speaker=rows,
         modes=modes,
-        real=torch.ones(len(rows), dtype=torch.bool, device=poses.device),
+        adversarial=torch.ones(len(rows), dtype=torch.bool, device=poses.device),
+        current=torch.zeros(len(rows), dtype=torch.bool, device=poses.device),
         text=inputs.text,
     )
 
@@ -96,12 +111,8 @@ class PseudoPairs:
         every = bank.all()
         self.pairs: list[Batch] = []
         for row in old_rows:
-            parts = []
-            for start in range(0, len(every), chunk):
-                inputs = every.select(slice(start, start + chunk))
-                rows = torch.full((len(inputs),), row, dtype=torch.long)
-                parts.append(pseudo_batch(previous, inputs, rows, centers))
-            self.pairs.append(merge_batches(parts))
+            rows = torch.full((len(every),), row, dtype=torch.long)
+            self.pairs.append(pseudo_batch(previous, every, rows, centers, chunk))
 
     def sample(self, n: int, generator: torch.Generator) -> Batch:
         """``n`` pseudo pairs: random new-speaker windows, each with a random old speaker."""
@@ -132,20 +143,10 @@ class MerganJTR(Strategy):
     def batches(self, ctx: LearningContext, bank: WindowBank) -> Callable[[GanLoop], Batch]:
         """The batch function: new-speaker real rows, then pseudo pairs of old speakers."""
         size = self.config.batch_size
-        share = self.config.new_fraction
-        if share is None:
-            share = 1 / (1 + len(ctx.old_rows))
-        n_new = size if not ctx.old_rows else min(size, max(1, int(size * share)))
+        n_new = new_speaker_rows(size, 1 + len(ctx.old_rows), self.config.new_fraction)
         centers = ctx.model.mode_centers.cpu().numpy()
         pairs = PseudoPairs(ctx.previous, bank, ctx.old_rows, centers) if n_new < size else None
-
-        def draw(loop: GanLoop) -> Batch:
-            real = bank.sample(n_new, loop.sampler)
-            if pairs is None:
-                return real
-            return merge_batches([real, pairs.sample(size - n_new, loop.sampler)])
-
-        return draw
+        return Rehearsal(bank, pairs, size, n_new)
 
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         loop = self.run_loop(ctx, self.batches(ctx, ctx.new_bank()))

@@ -6,11 +6,14 @@ both: buffer rows count as real data (D, P and L_adv see them, with their own sp
 All generator parameters are trained, so old speakers' style rows are trained too.
 
 - **Batch composition**: with j speakers in play (the new one plus every old speaker that has
-  windows in the buffer), ``batch_size // j`` rows come from the new speaker and the rest are
-  drawn uniformly from the buffer's windows (so old speakers share in proportion to what the
-  buffer holds of them). This is C-DiffGAN's batch rule (SPEC 5), so the two differ only in
-  real poses versus pseudo poses. ``new_fraction`` fixes the new speaker's share instead
-  (e.g. 0.5 for half/half).
+  windows in the buffer), 1/j of the rows come from the new speaker
+  (``personalize.batching.new_speaker_rows``, rule ``"share"``: ``int(batch_size / j)``, at
+  least 1) and the rest are drawn uniformly from the buffer's windows
+  (``SizeWeightedMix``: old speakers share in proportion to what the buffer holds of them).
+  This is C-DiffGAN's 1/j batch rule (SPEC 5), so the two differ in real poses versus pseudo
+  poses (and in the rounding ``new_speaker_rows`` documents). ``new_fraction`` fixes the new
+  speaker's share instead (e.g. 0.5 for half/half). Buffer rows are ``Batch.adversarial``
+  (shown to D as real) but not ``Batch.current``.
 - **Capacity**: ``capacity`` windows in all (default None: everything seen, i.e. the whole
   experience of every speaker, about 2 min each). When full, the buffer is a reservoir
   (Vitter's algorithm R, seeded): the n-th window ever offered replaces a uniformly chosen slot
@@ -34,9 +37,15 @@ from collections.abc import Iterator
 import numpy as np
 from pydantic import Field
 
-from personalize.batching import Batch, WindowBank, merge_batches
+from personalize.batching import (
+    Batch,
+    Rehearsal,
+    SizeWeightedMix,
+    WindowBank,
+    new_speaker_rows,
+)
 from personalize.data.experience import WINDOW, Windows
-from personalize.training import GanLoop, LoopPlugin, uniform_mix
+from personalize.training import GanLoop, LoopPlugin
 from strategies.base import (
     LearningContext,
     SpeakerMemory,
@@ -183,30 +192,22 @@ class ReplayPlugin(LoopPlugin):
     ):
         self.buffer, self.new, self.ctx = buffer, new, ctx
         self.batch_size, self.new_fraction = batch_size, new_fraction
-        self.old_draw = None
-        self.n_new = batch_size
+        self.batches = Rehearsal(new, None, batch_size, batch_size)
+
+    @property
+    def n_new(self) -> int:
+        """Rows of the new speaker per batch (set when training starts)."""
+        return self.batches.n_new
 
     def before_training(self, loop: GanLoop) -> None:
-        centers = self.ctx.model.mode_centers.cpu().numpy()
-        banks = [
-            WindowBank(m.windows(), self.ctx.stats, m.row, centers, device=self.ctx.device)
-            for m in self.buffer
-            if len(m.tensors["audio"])
-        ]
-        if not banks:
-            self.old_draw, self.n_new = None, self.batch_size
-            return
-        share = self.new_fraction if self.new_fraction is not None else 1 / (1 + len(banks))
-        self.n_new = min(self.batch_size, max(1, int(self.batch_size * share)))
-        n_old = self.batch_size - self.n_new
-        self.old_draw = uniform_mix(banks, n_old) if n_old else None
+        banks = [self.ctx.memory_bank(m) for m in self.buffer if len(m.tensors["audio"])]
+        n_new = new_speaker_rows(self.batch_size, 1 + len(banks), self.new_fraction)
+        old = SizeWeightedMix(banks) if banks and n_new < self.batch_size else None
+        self.batches = Rehearsal(self.new, old, self.batch_size, n_new)
 
     def draw(self, loop: GanLoop) -> Batch:
         """The batch function: new-speaker rows first, then buffer rows."""
-        parts = [self.new.sample(self.n_new, loop.sampler)]
-        if self.old_draw is not None:
-            parts.append(self.old_draw(loop))
-        return merge_batches(parts)
+        return self.batches(loop)
 
     def after_training(self, loop: GanLoop) -> None:
         self.buffer.add(self.ctx.speaker, self.ctx.row, self.ctx.experience.windows(hop=WINDOW))

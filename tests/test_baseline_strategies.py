@@ -155,7 +155,8 @@ def test_replay_agent_memory_is_bounded_and_mixed_into_batches(
 
     def recording_draw(self, loop):
         batch = draw(self, loop)
-        speakers.append((batch.speaker.cpu().numpy(), batch.real.cpu().numpy()))
+        speakers.append((batch.speaker.cpu().numpy(), batch.adversarial.cpu().numpy(),
+                         batch.current.cpu().numpy()))  # fmt: skip
         return batch
 
     monkeypatch.setattr(ReplayPlugin, "draw", recording_draw)
@@ -166,9 +167,11 @@ def test_replay_agent_memory_is_bounded_and_mixed_into_batches(
                                       **SMALL)  # fmt: skip
     row1 = tiny_agent.registry.get(first.name).row
     row2 = tiny_agent.registry.get(second.name).row
-    drawn = np.concatenate([s for s, _ in speakers])
+    drawn = np.concatenate([s for s, _, _ in speakers])
     assert set(drawn) == {row1, row2}, "batches must mix new and buffer windows"
-    assert all(real.all() for _, real in speakers), "buffer rows count as real"
+    assert all(adv.all() for _, adv, _ in speakers), "buffer rows count as real"
+    for spk, _, current in speakers:  # ... but only the new speaker's rows are current
+        np.testing.assert_array_equal(current, spk == row2)
     assert (drawn == row2).sum() == len(drawn) // 2  # 1/j of each batch with j = 2
 
     memory = tiny_agent.memory
@@ -217,7 +220,9 @@ def test_mergan_jtr_pseudo_samples_come_from_frozen_previous(tiny_agent, tiny_co
         pseudo = batch.select(batch.speaker != ctx.row)
         assert len(pseudo) == SMALL["batch_size"] - n_new
         assert set(pseudo.speaker.tolist()) <= set(ctx.old_rows)
-        assert pseudo.real.all()  # D and G treat pseudo pairs as real data
+        assert pseudo.adversarial.all()  # D and G treat pseudo pairs as real data ...
+        assert not pseudo.current.any()  # ... but they are not the new speaker's rows
+        assert batch.select(batch.speaker == ctx.row).current.all()
         with torch.no_grad():
             expected = ctx.previous.generator(pseudo.audio, pseudo.speaker, pseudo.text)[0]
         torch.testing.assert_close(pseudo.target, expected, rtol=1e-4, atol=1e-5)

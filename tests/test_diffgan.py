@@ -94,7 +94,8 @@ def test_cdiffgan_keeps_inputs_only_and_balances_batches(tiny_agent, tiny_corpus
         assert tiny_agent.registry.get(name).memory_bytes == memory.nbytes > 0
 
     # Third speaker: j = 3, so each batch holds 32 // 3 = 10 new-speaker windows, and the
-    # discriminator only ever sees those (real + generated in D steps, generated in G steps).
+    # discriminator only ever sees those (real + generated in D steps, generated in G steps):
+    # they are the only rows that are adversarial, and the only current ones.
     seen_batches, d_inputs = [], []
     original = cd.CDiffGAN.run_loop
 
@@ -122,9 +123,10 @@ def test_cdiffgan_keeps_inputs_only_and_balances_batches(tiny_agent, tiny_corpus
     assert seen_batches
     for batch in seen_batches:
         assert len(batch) == 32
-        assert int(batch.real.sum()) == 32 // 3
-        assert torch.all(batch.speaker[batch.real] == new_row)
-        assert not torch.any(batch.speaker[~batch.real] == new_row)
+        assert int(batch.current.sum()) == 32 // 3
+        assert torch.equal(batch.adversarial, batch.current)
+        assert torch.all(batch.speaker[batch.current] == new_row)
+        assert not torch.any(batch.speaker[~batch.current] == new_row)
     assert d_inputs and set(d_inputs) <= {32 // 3, 2 * (32 // 3)}
 
 
@@ -151,7 +153,7 @@ def test_remembered_pseudo_targets_come_from_the_previous_generator(tiny_agent, 
     batch = rem.sample(4, torch.Generator().manual_seed(0))
     expected, _ = model.generator(batch.audio, batch.speaker, batch.text)
     assert torch.allclose(batch.target, expected)
-    assert not bool(batch.real.any())
+    assert not bool(batch.adversarial.any()) and not bool(batch.current.any())
     assert np.all(batch.speaker.numpy() == 1)
 
 
