@@ -19,8 +19,8 @@ templates::
         │   ├── noise = plugin.transform_noise(draw_noise())
         │   ├── L_G = w_rec L_rec + w_adv L_adv + w_mix L_mix + w_id L_id + Σ plugin.g_losses
         │   └── after_g_step
-        └── after_iteration
-    after_training
+        └── after_iteration                    # e.g. the progress bar (personalize.progress)
+    after_training                             # (on an exception: on_exception instead)
 
 Losses follow the published code: L_rec is an L1 on z-normalized poses; the adversarial loss is
 an L1 between the velocity discriminator's scores and 0/1 targets, its weight ramped up over the
@@ -29,14 +29,21 @@ switches the adversarial pair to WGAN-GP (Gulrajani et al. 2017), which MineGAN 
 ``torchrun`` the generator and the critics are wrapped in DistributedDataParallel; every rank
 draws the same global batch and trains on its share, so results match one process with the same
 global batch.
+
+Plugins are checked when they are defined and when the loop is built: a public method named like
+a hook (``before_*``/``after_*``, or close to a hook's name) that is not one is refused, so a
+misspelt hook cannot silently never fire. Training leaves torch's global random state as the
+caller had it (:func:`seeded_rng`).
 """
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -46,7 +53,7 @@ from pydantic import BaseModel, ConfigDict
 from torch import nn
 from torch.nn import functional as F
 
-from personalize.batching import Batch, WindowBank, merge_batches
+from personalize.batching import Batch, SizeWeightedMix, WindowBank
 from personalize.data.experience import Experience, concat_windows
 from personalize.data.poses import PoseStats
 from personalize.errors import ConfigError, DataError
@@ -151,8 +158,62 @@ class GeneratorOutput:
     noise: torch.Tensor | None
 
 
+HOOKS = (
+    "before_training",
+    "after_training",
+    "before_iteration",
+    "after_iteration",
+    "before_d_step",
+    "after_d_step",
+    "before_g_step",
+    "after_g_step",
+)
+"""The loop-position hooks, each called with the loop (see the module docstring)."""
+
+PLUGIN_METHODS = (*HOOKS, "g_losses", "transform_noise", "on_exception")
+"""Every method of :class:`LoopPlugin` the loop calls."""
+
+
+def _misnamed_hooks(names: Iterable[str]) -> list[str]:
+    """The public names that look like a plugin method but are none (a misspelt hook)."""
+    bad = []
+    for name in names:
+        if name.startswith("_") or name in PLUGIN_METHODS:
+            continue
+        if name.startswith(("before_", "after_")) or difflib.get_close_matches(
+            name, PLUGIN_METHODS, n=1, cutoff=0.85
+        ):
+            bad.append(name)
+    return bad
+
+
+def _hook_error(owner: str, names: list[str]) -> ConfigError:
+    hints = []
+    for name in names:
+        close = difflib.get_close_matches(name, PLUGIN_METHODS, n=1, cutoff=0.6)
+        hints.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    return ConfigError(
+        f"{owner} defines {', '.join(hints)}, which the loop never calls; loop plugin "
+        f"methods are: {', '.join(PLUGIN_METHODS)} (rename helpers to start with '_')"
+    )
+
+
 class LoopPlugin:
-    """Base class of loop plugins: override the hooks you need (all receive the loop)."""
+    """Base class of loop plugins: override the hooks you need (all receive the loop).
+
+    A subclass that defines a public method named like a hook but not one (``before_*``,
+    ``after_*``, or a near miss such as ``after_iteraton`` or ``g_loss``) is refused
+    when the class is defined, and :class:`GanLoop` checks its plugins again (instance
+    attributes included) when it is built.
+    """
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        own = [name for name, value in vars(cls).items() if callable(value) or
+               isinstance(value, (staticmethod, classmethod))]  # fmt: skip
+        bad = _misnamed_hooks(own)
+        if bad:
+            raise _hook_error(f"loop plugin class {cls.__qualname__}", bad)
 
     def before_training(self, loop: GanLoop) -> None: ...
     def after_training(self, loop: GanLoop) -> None: ...
@@ -162,6 +223,12 @@ class LoopPlugin:
     def after_d_step(self, loop: GanLoop) -> None: ...
     def before_g_step(self, loop: GanLoop) -> None: ...
     def after_g_step(self, loop: GanLoop) -> None: ...
+
+    def on_exception(self, loop: GanLoop, error: BaseException) -> None:
+        """Called instead of ``after_training`` when training raises (then it propagates).
+
+        For releasing what ``before_training`` acquired, e.g. a progress bar's live display.
+        """
 
     def g_losses(
         self, loop: GanLoop, batch: Batch, output: GeneratorOutput
@@ -178,16 +245,42 @@ class LoopPlugin:
         return noise
 
 
-HOOKS = (
-    "before_training",
-    "after_training",
-    "before_iteration",
-    "after_iteration",
-    "before_d_step",
-    "after_d_step",
-    "before_g_step",
-    "after_g_step",
-)
+def check_plugin(plugin: LoopPlugin) -> None:
+    """Refuse an object that is not a :class:`LoopPlugin` or holds a misnamed hook.
+
+    Raises:
+        ConfigError: naming the offending attribute and the loop's plugin methods.
+    """
+    if not isinstance(plugin, LoopPlugin):
+        raise ConfigError(
+            f"loop plugins must subclass personalize.training.LoopPlugin, got "
+            f"{type(plugin).__name__}"
+        )
+    own = [name for name, value in vars(plugin).items() if callable(value)]
+    bad = _misnamed_hooks([*own, *dir(type(plugin))])
+    if bad:
+        raise _hook_error(f"loop plugin {type(plugin).__name__}", sorted(set(bad)))
+
+
+@contextmanager
+def seeded_rng(seed: int, device: torch.device | str | None = None) -> Iterator[None]:
+    """Seed torch's global generators for a block, then give the caller back its own state.
+
+    Inside, the CPU generator (and, for a CUDA ``device``, that device's generator) is seeded
+    with ``seed`` exactly as ``torch.manual_seed`` seeds it, so the draws are the ones a
+    ``torch.manual_seed(seed)`` before the block gives; afterwards the caller's state is
+    restored (``torch.random.fork_rng``). Other devices are neither touched nor initialized.
+    """
+    device = torch.device(device) if device is not None else torch.device("cpu")
+    devices = []
+    if device.type == "cuda":
+        devices = [device.index if device.index is not None else torch.cuda.current_device()]
+    with torch.random.fork_rng(devices=devices):
+        torch.random.default_generator.manual_seed(seed)
+        for index in devices:
+            with torch.cuda.device(index):
+                torch.cuda.manual_seed(seed)
+        yield
 
 
 @dataclass
@@ -239,7 +332,8 @@ class GanLoop:
         batch_fn: returns the next global batch; called once per iteration.
         trainable: generator parameters to train (default: all of the generator).
         train_critics: whether D and the style encoder are trained in D steps.
-        plugins: loop plugins, called in order.
+        plugins: loop plugins, called in order (checked by :func:`check_plugin`); e.g.
+            :class:`personalize.progress.ProgressBar` for a progress bar.
         dist: the distributed context (default: one process).
         generator: the module that generates (default ``model.generator``); e.g. the shared
             generator seen through a speaker's adapter.
@@ -261,6 +355,8 @@ class GanLoop:
         self.config = config
         self.batch_fn = batch_fn
         self.plugins = list(plugins)
+        for plugin in self.plugins:
+            check_plugin(plugin)
         self.dist = dist or Distributed()
         self.device = model.device
         self.generator = generator if generator is not None else model.generator
@@ -280,6 +376,8 @@ class GanLoop:
         self.coin = np.random.default_rng(config.seed + 1)
         self.iteration = 0
         """Index of the current iteration."""
+        self.total = 0
+        """Iterations the current (or last) :meth:`train` call runs."""
         self.batch: Batch | None = None
         """The current global batch."""
         self.losses: dict[str, float] = {}
@@ -337,10 +435,10 @@ class GanLoop:
                 )
             extra["audio_features"] = batch.audio_features
         if self.config.mixture == "labels" and batch.modes is not None:
-            # Real rows (and rows a strategy treats as real) train their labelled
-            # sub-generator; remembered inputs with pseudo targets keep H's mixture, the one
-            # generation uses, so that L_ccf-style alignment compares like with like.
-            extra["modes"] = torch.where(batch.real[:, None], batch.modes, -1)
+            # Rows treated as real train their labelled sub-generator; remembered inputs with
+            # pseudo targets keep H's mixture, the one generation uses, so that L_ccf-style
+            # alignment compares like with like.
+            extra["modes"] = torch.where(batch.adversarial[:, None], batch.modes, -1)
         poses, logits, acts = module(
             batch.audio, batch.speaker, batch.text, noise, with_activations=True, **extra
         )
@@ -360,14 +458,14 @@ class GanLoop:
 
     # -- steps -----------------------------------------------------------------------------
     def d_step(self, batch: Batch) -> dict[str, float]:
-        """Train D on real rows vs generated rows, and P on real rows."""
+        """Train D on rows treated as real vs generated ones, and P on the real rows."""
         self._call("before_d_step")
         if not self.train_critics:
             self._call("after_d_step")
             return {}
         noise = self.draw_noise(len(batch))
         batch, noise = self._local(batch, noise)
-        real = batch.real
+        real = batch.adversarial
         self.d_opt.zero_grad(set_to_none=True)
         if not bool(real.any()):
             self._call("after_d_step")
@@ -404,7 +502,7 @@ class GanLoop:
         return {"d": float(loss_d.detach()), "style_encoder": float(loss_p.detach()), **logs}
 
     def g_step(self, batch: Batch) -> dict[str, float]:
-        """Train the generator on every row: L_rec, L_adv on real rows, L_mix, L_id, plugins."""
+        """Train G on every row: L_rec, L_adv on adversarial rows, L_mix, L_id, plugins."""
         self._call("before_g_step")
         noise = self.draw_noise(len(batch))
         batch, noise = self._local(batch, noise)
@@ -430,7 +528,7 @@ class GanLoop:
         terms: dict[str, torch.Tensor] = {}
         if batch.target is not None and self.config.rec_weight > 0:
             terms["rec"] = self.config.rec_weight * rec_loss(out.poses, batch.target)
-        real = batch.real
+        real = batch.adversarial
         if bool(real.any()) and self.config.adv_weight > 0:
             scores = self.model.discriminator(out.poses[real])
             adv = (
@@ -447,13 +545,17 @@ class GanLoop:
         return terms
 
     # -- the loop --------------------------------------------------------------------------
-    def train(self, iterations: int | None = None, progress: bool | str = False) -> GanLoop:
-        """Run ``iterations`` iterations (default: the config's)."""
-        total = self.config.iterations if iterations is None else iterations
+    def train(self, iterations: int | None = None) -> GanLoop:
+        """Run ``iterations`` iterations (default: the config's).
+
+        If an iteration raises, every plugin's ``on_exception`` is called instead of
+        ``after_training`` and the exception propagates.
+        """
+        self.total = self.config.iterations if iterations is None else iterations
         self.model.train()
         self._call("before_training")
-        with _progress(progress if self.dist.rank == 0 else False, total) as advance:
-            for _ in range(total):
+        try:
+            for _ in range(self.total):
                 self._call("before_iteration")
                 self.batch = self.batch_fn(self)
                 is_d = self.coin.random() < self.config.d_prob
@@ -463,49 +565,27 @@ class GanLoop:
                     self.history.append({"iteration": self.iteration, "d_step": is_d, **losses})
                 self._call("after_iteration")
                 self.iteration += 1
-                advance(losses)
+        except BaseException as error:
+            for plugin in self.plugins:
+                plugin.on_exception(self, error)
+            raise
         self._call("after_training")
         self.model.eval()
         return self
 
 
-class _progress:
-    """A rich progress bar (or nothing) that shows the latest generator L_rec."""
+def progress_plugins(progress: bool | str) -> list[LoopPlugin]:
+    """The plugins a ``progress=`` convenience argument stands for: a bar, or none.
 
-    def __init__(self, enabled: bool | str, total: int):
-        self.enabled = bool(enabled)
-        self.label = enabled if isinstance(enabled, str) else "training"
-        self.total = total
+    ``True`` shows a bar labelled "training", a string labels it, a false value shows none.
+    The bar (:class:`personalize.progress.ProgressBar`, which imports rich) is only loaded
+    when asked for.
+    """
+    if not progress:
+        return []
+    from personalize.progress import ProgressBar
 
-    def __enter__(self):
-        if not self.enabled:
-            return lambda losses: None
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self._bar = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed}/{task.total}"),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[info]}"),
-            transient=True,
-        )
-        self._bar.__enter__()
-        task = self._bar.add_task(self.label, total=self.total, info="")
-
-        def advance(losses: dict[str, float]) -> None:
-            info = f"L_rec {losses['rec']:.3f}" if "rec" in losses else None
-            if info:
-                self._bar.update(task, advance=1, info=info)
-            else:
-                self._bar.update(task, advance=1)
-
-        return advance
-
-    def __exit__(self, *exc):
-        if self.enabled:
-            self._bar.__exit__(*exc)
-        return False
+    return [ProgressBar(progress if isinstance(progress, str) else "training")]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -513,21 +593,13 @@ class _progress:
 
 
 def uniform_mix(banks: Sequence[WindowBank], batch_size: int) -> Callable[[GanLoop], Batch]:
-    """A batch function drawing windows uniformly from the union of ``banks``."""
-    sizes = torch.tensor([len(b) for b in banks], dtype=torch.float64)
-    if not len(banks) or sizes.sum() == 0:
-        raise DataError("no training windows to sample from")
+    """A batch function drawing windows uniformly from the union of ``banks``.
 
-    def draw(loop: GanLoop) -> Batch:
-        which = torch.multinomial(sizes / sizes.sum(), batch_size, True, generator=loop.sampler)
-        parts = []
-        for i, bank in enumerate(banks):
-            n = int((which == i).sum())
-            if n:
-                parts.append(bank.sample(n, loop.sampler))
-        return merge_batches(parts)
-
-    return draw
+    Raises:
+        DataError: when the banks hold no window.
+    """
+    mix = SizeWeightedMix(banks)
+    return lambda loop: mix.sample(batch_size, loop.sampler)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -606,12 +678,14 @@ def pretrain(
         batch_size: global batch size (split across ranks under torchrun).
         lr: Adam learning rate.
         seed: seeds initialization, sampling and noise: the same seed gives the same model.
+            torch's global random state is left as the caller had it.
         validation: held-out experiences (same speakers) scored at the end with PCK/L1.
         device: training device (default: CUDA when present, else CPU).
         adv_weight: weight of the adversarial term (after its ramp); see
             :data:`PRETRAIN_ADV_WEIGHT`.
         mixture: what mixes the sub-generators in training (:attr:`LoopConfig.mixture`).
-        progress: show a rich progress bar (a string sets its label).
+        progress: show a progress bar (a string sets its label); a convenience that adds a
+            :class:`personalize.progress.ProgressBar` to ``plugins``.
         dist: distributed context (default: read from the torchrun environment).
         plugins: loop plugins (logging, checkpoints) run with the training loop.
         **model_overrides: fields of :class:`ModelConfig` to override.
@@ -629,44 +703,49 @@ def pretrain(
     device = torch.device(device) if device else default_device()
     if dist.enabled and device.type == "cuda":
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
-    torch.manual_seed(seed)
-    windows = [e.windows() for e in experiences]
-    stats = PoseStats.fit(concat_windows(windows).poses)
-    config = preset_config(preset, num_speakers=len(experiences), **model_overrides)
-    if experiences[0].has_text and not config.text_dim:
-        config = config.model_copy(update={"text_dim": experiences[0].text_dim})
-    model = GestureModel(config)
-    mean, std = audio_statistics(experiences)
-    model.generator.audio_mean.copy_(torch.from_numpy(mean))
-    model.generator.audio_std.copy_(torch.from_numpy(std))
-    z_all = np.concatenate([stats.encode(w.poses) for w in windows])
-    model.mode_centers.copy_(torch.from_numpy(fit_modes(z_all, config.num_modes, seed=seed)))
-    model.to(device)
-    centers = model.mode_centers.cpu().numpy()
-    banks = [WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)]
-    iterations = iterations if iterations is not None else PRETRAIN_ITERATIONS.get(preset, 4000)
-    loop_config = LoopConfig(
-        iterations=iterations,
-        batch_size=batch_size,
-        lr=lr,
-        seed=seed,
-        adv_weight=adv_weight,
-        mixture=mixture,
-    )
-    start = time.perf_counter()
-    loop = GanLoop(model, loop_config, uniform_mix(banks, batch_size), plugins=plugins, dist=dist)
-    loop.train(progress=progress)
-    seconds = time.perf_counter() - start
-    result = PretrainResult(
-        model=model, stats=stats, speakers=names, iterations=iterations, seconds=seconds,
-        history=loop.history,
-    )  # fmt: skip
-    if validation is not None:
-        vals = _as_list(validation)
-        scores = [evaluate_model(model, stats, v, names.index(v.speaker)) for v in vals]
-        result.validation = _mean_dicts(scores)
-        result.baseline = _mean_dicts([mean_pose_scores(stats, v) for v in vals])
-    return result
+    # Initialization draws from torch's global generator: seeded here, then given back to the
+    # caller as it was (the same draws as a torch.manual_seed(seed) before them).
+    with seeded_rng(seed, device):
+        windows = [e.windows() for e in experiences]
+        stats = PoseStats.fit(concat_windows(windows).poses)
+        config = preset_config(preset, num_speakers=len(experiences), **model_overrides)
+        if experiences[0].has_text and not config.text_dim:
+            config = config.model_copy(update={"text_dim": experiences[0].text_dim})
+        model = GestureModel(config)
+        mean, std = audio_statistics(experiences)
+        model.generator.audio_mean.copy_(torch.from_numpy(mean))
+        model.generator.audio_std.copy_(torch.from_numpy(std))
+        z_all = np.concatenate([stats.encode(w.poses) for w in windows])
+        model.mode_centers.copy_(torch.from_numpy(fit_modes(z_all, config.num_modes, seed=seed)))
+        model.to(device)
+        centers = model.mode_centers.cpu().numpy()
+        banks = [WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)]
+        iterations = iterations if iterations is not None else PRETRAIN_ITERATIONS.get(preset, 4000)
+        loop_config = LoopConfig(
+            iterations=iterations,
+            batch_size=batch_size,
+            lr=lr,
+            seed=seed,
+            adv_weight=adv_weight,
+            mixture=mixture,
+        )
+        start = time.perf_counter()
+        loop = GanLoop(
+            model, loop_config, uniform_mix(banks, batch_size),
+            plugins=[*plugins, *progress_plugins(progress)], dist=dist,
+        )  # fmt: skip
+        loop.train()
+        seconds = time.perf_counter() - start
+        result = PretrainResult(
+            model=model, stats=stats, speakers=names, iterations=iterations, seconds=seconds,
+            history=loop.history,
+        )  # fmt: skip
+        if validation is not None:
+            vals = _as_list(validation)
+            scores = [evaluate_model(model, stats, v, names.index(v.speaker)) for v in vals]
+            result.validation = _mean_dicts(scores)
+            result.baseline = _mean_dicts([mean_pose_scores(stats, v) for v in vals])
+        return result
 
 
 def _mean_dicts(items: list[dict[str, float]]) -> dict[str, float]:

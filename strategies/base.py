@@ -18,7 +18,7 @@ from personalize.data.experience import Experience
 from personalize.data.poses import PoseStats
 from personalize.memory import Keeps, SpeakerMemory
 from personalize.model import GestureModel
-from personalize.training import GanLoop, LoopConfig, LoopPlugin
+from personalize.training import GanLoop, LoopConfig, LoopPlugin, progress_plugins
 
 __all__ = [
     "Keeps",
@@ -84,7 +84,8 @@ class LearningContext:
         old_rows: style rows of every speaker known before this one (source speakers too).
         memory: what the agent kept of earlier speakers, by name.
         device: the training device.
-        progress: show a progress bar.
+        progress: show a progress bar (a string labels it): :meth:`Strategy.run_loop` adds a
+            :class:`personalize.progress.ProgressBar` to every loop it runs.
         plugins: extra loop plugins of the caller (logging, checkpoint scores), run by every
             loop the strategy runs.
     """
@@ -165,26 +166,32 @@ class Strategy:
         plugins: list[LoopPlugin] = (),
         train_critics: bool = True,
         generator: torch.nn.Module | None = None,
+        progress: bool | str | None = None,
         **loop_overrides,
     ) -> GanLoop:
-        """Run the shared GAN loop on ``ctx.model`` with this strategy's settings."""
+        """Run the shared GAN loop on ``ctx.model`` with this strategy's settings.
+
+        The loop runs ``plugins``, then the caller's ``ctx.plugins``, then a progress bar when
+        ``progress`` (default ``ctx.progress``) asks for one.
+        """
+        progress = ctx.progress if progress is None else progress
         trainable = self.trainable(ctx.model) if trainable is None else trainable
         before = {p: p.requires_grad for p in ctx.model.generator.parameters()}
         for p in ctx.model.generator.parameters():
             p.requires_grad_(False)
         for p in trainable:
             p.requires_grad_(True)
-        loop = GanLoop(
-            ctx.model,
-            self.config.loop_config(**loop_overrides),
-            batch_fn,
-            trainable=trainable,
-            train_critics=train_critics,
-            plugins=[*plugins, *ctx.plugins],
-            generator=generator,
-        )
         try:
-            loop.train(progress=ctx.progress)
+            loop = GanLoop(
+                ctx.model,
+                self.config.loop_config(**loop_overrides),
+                batch_fn,
+                trainable=trainable,
+                train_critics=train_critics,
+                plugins=[*plugins, *ctx.plugins, *progress_plugins(progress)],
+                generator=generator,
+            )
+            loop.train()
         finally:
             for p, flag in before.items():
                 p.requires_grad_(flag)

@@ -37,7 +37,7 @@ from torch import nn
 from personalize.batching import WindowBank
 from personalize.errors import ConfigError
 from personalize.model import GestureModel
-from personalize.training import GanLoop, LoopPlugin
+from personalize.training import GanLoop, LoopPlugin, seeded_rng
 from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from strategies.registry import register
 
@@ -108,9 +108,9 @@ class MineGAN(Strategy):
                 "use a model with a noise input (the cpu and paper presets have one)"
             )
         bank = ctx.new_bank()
-        with torch.random.fork_rng(devices=[]):  # seeded init, global RNG left alone
-            torch.manual_seed(self.config.seed)
-            miner = Miner(noise_dim, self.config.miner_hidden).to(ctx.device)
+        with seeded_rng(self.config.seed):  # seeded init; the caller's global RNG left alone
+            miner = Miner(noise_dim, self.config.miner_hidden)
+        miner = miner.to(ctx.device)
         stage1 = max(1, round(self.config.iterations * self.config.mining_fraction))
         stage2 = max(0, self.config.iterations - stage1)
         history = self.mine(ctx, miner, bank, stage1).history

@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import ast
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from personalize.batching import WindowBank
+import personalize.training as training_module
+from personalize.batching import (
+    Rehearsal,
+    SizeWeightedMix,
+    SpeakerBalancedMix,
+    WindowBank,
+    merge_batches,
+    new_speaker_rows,
+)
 from personalize.errors import ConfigError, DataError
+from personalize.progress import ProgressBar
 from personalize.training import (
     HOOKS,
     Distributed,
@@ -22,6 +33,7 @@ from personalize.training import (
     mix_loss,
     pretrain,
     rec_loss,
+    seeded_rng,
     uniform_mix,
 )
 
@@ -95,6 +107,52 @@ def test_pretraining_is_deterministic_per_seed(small_source):
     assert "generator.output.weight" in differs and "discriminator.score.weight" in differs
     assert a.iterations == 4 and a.speakers == [small_source.speaker] and a.seconds > 0
     assert not a.model.training
+
+
+PINNED_PRETRAIN = dict(
+    d_steps=[False, False, True, False],
+    losses=[0.8780348897, 0.783262074, 0.5222173929, 0.8020356297],
+    abs_sum=20807.688286786866,
+    output_sum=1.462125972378999,
+    score_sum=0.32796449316083454,
+)
+"""``pretrain(small_source, iterations=4, batch_size=8, seed=0)`` as recorded on the code before
+issue 14 (which replaced its global ``torch.manual_seed`` by :func:`seeded_rng`): the loss of
+each step (L_rec of G steps, D's loss of D steps), the sum of |w| over every float tensor of the
+state dict, and the sums of the output layer's and D's score weights. Exact on the recording
+machine; the tolerances only absorb other CPUs' float rounding."""
+
+
+def test_pretraining_gives_the_pinned_model_and_leaves_the_global_rng_alone(small_source):
+    torch.manual_seed(1234)
+    before = torch.random.get_rng_state()
+    result = pretrain(small_source, iterations=4, batch_size=8, seed=0, device="cpu")
+    assert torch.equal(torch.random.get_rng_state(), before), "pretrain moved the global RNG"
+    pinned = PINNED_PRETRAIN
+    assert [h["d_step"] for h in result.history] == pinned["d_steps"]
+    losses = [h["rec"] if "rec" in h else h["d"] for h in result.history]
+    assert losses == pytest.approx(pinned["losses"], rel=1e-5)
+    state = result.model.state_dict()
+    abs_sum = sum(float(v.double().abs().sum()) for v in state.values() if v.is_floating_point())
+    assert abs_sum == pytest.approx(pinned["abs_sum"], rel=1e-7)
+    with torch.no_grad():
+        gen, disc = result.model.generator, result.model.discriminator
+        assert float(gen.output.weight.double().sum()) == pytest.approx(
+            pinned["output_sum"], rel=1e-5
+        )
+        assert float(disc.score.weight.double().sum()) == pytest.approx(
+            pinned["score_sum"], rel=1e-5
+        )
+
+
+def test_seeded_rng_draws_as_manual_seed_and_restores_the_caller_state():
+    torch.manual_seed(7)
+    before = torch.random.get_rng_state()
+    with seeded_rng(3):
+        inside = torch.randn(5)
+    assert torch.equal(torch.random.get_rng_state(), before)
+    torch.manual_seed(3)
+    assert torch.equal(inside, torch.randn(5))
 
 
 def test_pretraining_rejects_duplicate_speakers(small_source):
@@ -238,6 +296,8 @@ def test_configuration_errors(small_source):
         LoopConfig(iteratons=3)
     with pytest.raises(DataError, match="no training windows"):
         uniform_mix([], 8)
+    with pytest.raises(DataError, match="no training windows"):
+        SpeakerBalancedMix([])
 
 
 def test_uniform_mix_draws_from_every_bank(small_source):
@@ -247,6 +307,53 @@ def test_uniform_mix_draws_from_every_bank(small_source):
     loop = GanLoop(model, LoopConfig(), lambda loop: bank.all())
     batch = uniform_mix([bank, other], 64)(loop)
     assert len(batch) == 64 and set(batch.speaker.tolist()) == {0, 1}
+    # uniform_mix is SizeWeightedMix with the loop's sampler: the same draws.
+    loop.sampler.manual_seed(5)
+    a = uniform_mix([bank, other], 16)(loop)
+    b = SizeWeightedMix([bank, other]).sample(16, torch.Generator().manual_seed(5))
+    assert torch.equal(a.speaker, b.speaker) and torch.equal(a.audio, b.audio)
+
+
+def test_new_speaker_rows_keeps_each_strategy_rule():
+    # One speaker in play: the whole batch, whatever the share.
+    assert new_speaker_rows(32, 1) == new_speaker_rows(32, 1, 0.5) == 32
+    assert new_speaker_rows(32, 1, rule="floor") == 32
+    # The defaults agree: 1/j of 32 for j = 2..32 under both rules.
+    for j in range(2, 33):
+        assert new_speaker_rows(32, j) == new_speaker_rows(32, j, rule="floor") == 32 // j
+    # They differ with more speakers than rows (share keeps one row, floor none) ...
+    assert new_speaker_rows(4, 5) == 1 and new_speaker_rows(4, 5, rule="floor") == 0
+    # ... and where the float 1/j rounds down (98 * (1/49) = 1.999...).
+    assert new_speaker_rows(98, 49) == 1 and new_speaker_rows(98, 49, rule="floor") == 2
+    assert new_speaker_rows(32, 3, 0.5) == 16 and new_speaker_rows(8, 2, 1.0) == 8
+    with pytest.raises(ConfigError, match="floor"):
+        new_speaker_rows(32, 3, 0.5, rule="floor")
+
+
+def test_rehearsal_puts_the_new_speaker_first(small_source):
+    model, bank = _fresh(small_source)
+    old = WindowBank(small_source.windows(), _fresh_stats(small_source), 1,
+                     model.mode_centers.numpy(), current=False)  # fmt: skip
+    batch = Rehearsal(bank, SizeWeightedMix([old]), 8, 3).sample(torch.Generator().manual_seed(0))
+    assert batch.speaker.tolist() == [0] * 3 + [1] * 5
+    assert batch.current.tolist() == [True] * 3 + [False] * 5
+    assert bool(batch.adversarial.all())  # old real windows are shown to D as real
+    alone = Rehearsal(bank, None, 8, 8).sample(torch.Generator().manual_seed(0))
+    assert alone.speaker.tolist() == [0] * 8
+
+
+def test_batch_masks_and_the_deprecated_real(small_source):
+    model, bank = _fresh(small_source)
+    with pytest.warns(DeprecationWarning, match="adversarial"):
+        inputs = WindowBank(small_source.windows(), _fresh_stats(small_source), 1,
+                            model.mode_centers.numpy(), real=False)  # fmt: skip
+    assert (inputs.adversarial, inputs.current) == (False, False)
+    batch = merge_batches([bank.take(torch.arange(2)), inputs.take(torch.arange(3))])
+    assert batch.current.tolist() == batch.adversarial.tolist() == [True] * 2 + [False] * 3
+    with pytest.warns(DeprecationWarning, match="Batch.real"):
+        assert torch.equal(batch.real, batch.adversarial)
+    sub = batch.select(slice(1, 3))
+    assert sub.current.tolist() == [True, False]
 
 
 @pytest.mark.parametrize("mixture", ["labels", "predicted"])
@@ -261,7 +368,7 @@ def test_mixture_labels_reach_the_generator_for_real_rows_only(small_source, mix
     forward = model.generator.forward
     loop = GanLoop(model, LoopConfig(mixture=mixture), lambda loop: bank.all())
     batch = bank.take(torch.arange(4))
-    batch.real[2:] = False  # e.g. remembered inputs with pseudo targets
+    batch.adversarial[2:] = False  # e.g. remembered inputs with pseudo targets
     model.generator.forward = spy
     try:
         loop.generate(batch, None)
@@ -322,28 +429,101 @@ class _FakeProgress:
         self.updates.append((advance, fields))
 
 
-def test_progress_flag(small_source, monkeypatch):
-    import rich.progress
+def test_progress_bar_plugin(small_source, monkeypatch):
+    import personalize.progress
 
-    monkeypatch.setattr(rich.progress, "Progress", _FakeProgress)
+    monkeypatch.setattr(personalize.progress, "Progress", _FakeProgress)
     _FakeProgress.instances.clear()
     model, bank = _fresh(small_source)
     loop = GanLoop(model, LoopConfig(iterations=5, batch_size=8),
-                   lambda loop: bank.sample(8, loop.sampler))  # fmt: skip
-    loop.train(progress="pretraining source")
+                   lambda loop: bank.sample(8, loop.sampler),
+                   plugins=[ProgressBar("pretraining source")])  # fmt: skip
+    loop.train()
     (bar,) = _FakeProgress.instances
     assert bar.description == "pretraining source" and bar.total == 5 and bar.closed
     assert sum(a for a, _ in bar.updates) == 5
     infos = [f["info"] for _, f in bar.updates if "info" in f]
     assert infos and all(i.startswith("L_rec ") for i in infos)
     assert bar.kwargs.get("transient") is True
-    loop.train(2, progress=True)
-    assert _FakeProgress.instances[-1].description == "training"
+    loop.train(2)  # a second run gets a fresh bar over its own iterations
+    assert _FakeProgress.instances[-1].total == 2 and _FakeProgress.instances[-1].closed
     count = len(_FakeProgress.instances)
-    loop.train(2, progress=False)
-    assert len(_FakeProgress.instances) == count  # no bar at all
+    GanLoop(model, LoopConfig(iterations=2, batch_size=8),
+            lambda loop: bank.sample(8, loop.sampler)).train()  # fmt: skip
+    assert len(_FakeProgress.instances) == count  # no plugin: no bar at all
+    # progress= on pretrain is a convenience that adds the plugin (True: label "training").
     pretrain(small_source, iterations=2, batch_size=8, device="cpu", progress=True)
     assert len(_FakeProgress.instances) == count + 1
+    assert _FakeProgress.instances[-1].description == "training"
+    pretrain(small_source, iterations=2, batch_size=8, device="cpu", progress=False)
+    assert len(_FakeProgress.instances) == count + 1
+
+
+def test_progress_bar_closes_when_training_raises(small_source, monkeypatch):
+    import personalize.progress
+
+    monkeypatch.setattr(personalize.progress, "Progress", _FakeProgress)
+    _FakeProgress.instances.clear()
+    model, bank = _fresh(small_source)
+
+    def failing(loop):
+        if loop.iteration == 2:
+            raise RuntimeError("boom")
+        return bank.sample(8, loop.sampler)
+
+    loop = GanLoop(model, LoopConfig(iterations=5, batch_size=8), failing,
+                   plugins=[ProgressBar()])  # fmt: skip
+    with pytest.raises(RuntimeError, match="boom"):
+        loop.train()
+    (bar,) = _FakeProgress.instances
+    assert bar.closed and sum(a for a, _ in bar.updates) == 2
+
+
+def test_training_module_does_not_import_rich():
+    """rich belongs to the progress plugin: the loop takes plugins, not a progress flag."""
+    tree = ast.parse(Path(training_module.__file__).read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            imported |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            imported.add(node.module.split(".")[0])
+    assert "rich" not in imported
+
+
+# -- hook names are checked -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["after_iteraton", "before_step", "after_everything", "g_loss",
+                                  "transform_nosie"])  # fmt: skip
+def test_misnamed_hook_is_refused_at_class_definition(name):
+    with pytest.raises(ConfigError, match=repr(name)) as err:
+        type("Misnamed", (LoopPlugin,), {name: lambda self, loop: None})
+    if name == "after_iteraton":
+        assert "did you mean 'after_iteration'" in str(err.value)
+
+
+def test_hook_names_are_checked_when_the_loop_is_built(small_source):
+    model, bank = _fresh(small_source)
+
+    class Fine(LoopPlugin):
+        def after_iteration(self, loop): ...
+
+        def draw(self, loop): ...  # a public helper that looks like no hook
+
+        def _after_helper(self): ...  # private names are free
+
+    GanLoop(model, LoopConfig(), lambda loop: bank.all(), plugins=[Fine()])
+    sneaky = Fine()
+    sneaky.after_iteratoin = lambda loop: None  # set on the instance, after the class check
+    with pytest.raises(ConfigError, match="after_iteratoin"):
+        GanLoop(model, LoopConfig(), lambda loop: bank.all(), plugins=[sneaky])
+
+    class Duck:
+        def after_iteration(self, loop): ...
+
+    with pytest.raises(ConfigError, match="subclass personalize.training.LoopPlugin"):
+        GanLoop(model, LoopConfig(), lambda loop: bank.all(), plugins=[Duck()])
 
 
 # -- pretraining learns ---------------------------------------------------------------------
