@@ -141,3 +141,25 @@ def test_agent_lock_is_reentrant_in_a_thread_and_exclusive_across_threads(tmp_pa
         assert errors and "locked by another process" in str(errors[0])
     with agent_lock(tmp_path, timeout=0):  # released after the outer block
         pass
+
+
+def test_a_stale_save_does_not_drop_another_process_commit(agent_dir):
+    """Issue 15.2: ``save`` onto its own directory refuses when another process committed."""
+    from personalize import Agent
+    from personalize.errors import AgentStorageError
+
+    stale = Agent.load(agent_dir)
+    script = (
+        "import sys; from personalize import Agent; "
+        "Agent.load(sys.argv[1], device='cpu').rollback(1); print('committed')"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(agent_dir)], env=_env(), capture_output=True,
+        text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0 and "committed" in done.stdout, done.stderr[-2000:]
+    manifest = (agent_dir / "manifest.json").read_bytes()
+    with pytest.raises(AgentStorageError, match="changed on disk"):
+        stale.save(agent_dir)
+    assert (agent_dir / "manifest.json").read_bytes() == manifest
+    assert Agent.load(agent_dir).history[-1]["action"] == "rollback to 1"
