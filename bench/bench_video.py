@@ -31,6 +31,7 @@ GOAL_S = 180.0
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--video", type=Path, default=FIXTURE)
+    parser.add_argument("--landmarker", choices=("holistic", "pose"), default="holistic")
     parser.add_argument("--json", action="store_true", help="print the record as JSON")
     args = parser.parse_args()
 
@@ -43,22 +44,36 @@ def main() -> None:
     decode_s = time.perf_counter() - start
     decoded = info.frames or round(info.duration * info.fps)
 
+    stamps: list[float] = []
     start = time.perf_counter()
-    extraction = extract_video(args.video, stride=stride)
+    extraction = extract_video(
+        args.video,
+        stride=stride,
+        landmarker=args.landmarker,
+        progress=lambda done, total: stamps.append(time.perf_counter()),
+    )
     total_s = time.perf_counter() - start
     analysed = extraction.quality.analysed_frames
-    landmark_s = max(total_s - decode_s, 1e-9)  # audio and post-processing are in here too
-
+    # The analysed-frame loop (decoding its frames + the landmark model) is timed between the
+    # first and the last progress call; the rest (probe, audio, model start, tracking,
+    # features) is the overhead.
+    loop_per_analysed = (stamps[-1] - stamps[0]) / max(len(stamps) - 1, 1)
     per_decoded = decode_s / decoded
-    per_analysed = landmark_s / analysed
+    per_landmarks = max(loop_per_analysed - stride * per_decoded, 0.0)
+    overhead_s = total_s - loop_per_analysed * analysed
     target_decoded = TARGET_SECONDS * TARGET_FPS
     target_analysed = target_decoded / default_stride(TARGET_FPS)
-    estimate = target_decoded * per_decoded + target_analysed * per_analysed
+    estimate = (
+        target_decoded * per_decoded
+        + target_analysed * per_landmarks
+        + overhead_s  # mostly fixed: imports, model start (audio decoding is ~1 s a minute)
+    )
     record = {
         "video": str(args.video),
         "size": f"{info.width}x{info.height}",
         "video_fps": info.fps,
         "stride": stride,
+        "landmarker": args.landmarker,
         "decoded_frames": decoded,
         "analysed_frames": analysed,
         "kept_frames_decode_pass": kept,
@@ -67,7 +82,8 @@ def main() -> None:
         "analysed_fps": round(analysed / total_s, 2),
         "video_fps_processed": round(decoded / total_s, 2),
         "ms_per_decoded_frame": round(1000 * per_decoded, 1),
-        "ms_per_analysed_frame_landmarks": round(1000 * per_analysed, 1),
+        "ms_per_analysed_frame_landmarks": round(1000 * per_landmarks, 1),
+        "overhead_s": round(overhead_s, 2),
         "estimate_2min_720p30_s": round(estimate, 1),
         "goal_s": GOAL_S,
         "meets_goal": estimate <= GOAL_S,
@@ -81,13 +97,13 @@ def main() -> None:
         return
     print(
         f"{args.video.name}: {info.width}x{info.height} at {info.fps:g} fps, {decoded} frames, "
-        f"stride {stride} -> {analysed} analysed"
+        f"stride {stride} -> {analysed} analysed, landmarker {args.landmarker}"
     )
     print(
         f"  extract_video: {total_s:.1f} s = {analysed / total_s:.2f} analysed frames/s "
         f"({decoded / total_s:.2f} video frames/s); decoding alone {decode_s:.1f} s "
-        f"({1000 * per_decoded:.1f} ms/frame), landmarks and the rest "
-        f"{1000 * per_analysed:.0f} ms/analysed frame"
+        f"({1000 * per_decoded:.1f} ms/frame), landmark model {1000 * per_landmarks:.0f} "
+        f"ms/analysed frame, the rest {overhead_s:.1f} s"
     )
     print(
         f"  2 min of 720p at 30 fps ({target_decoded:.0f} frames, {target_analysed:.0f} "

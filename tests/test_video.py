@@ -227,6 +227,14 @@ def test_normalization_and_resampling_of_tracked_poses():
     assert default_stride(29.97) == 1 and default_stride(60) == 4
 
 
+def test_unknown_landmarker_is_refused_first(tmp_path):
+    from personalize.data.video import extract_video
+    from personalize.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="landmarker"):
+        extract_video(tmp_path / "missing.mp4", landmarker="openpose")
+
+
 def test_missing_extra_names_the_install(monkeypatch, tmp_path):
     from personalize.data.video import decode, landmarks
 

@@ -54,8 +54,22 @@ def _progress(label: str, enabled: bool) -> tuple[Any, Any]:
     return bar, update
 
 
+Landmarker = Annotated[
+    str,
+    typer.Option(
+        help="holistic: body and hands; pose: the body alone, about twice as fast (hands "
+        "follow the wrists, no finger motion).",
+        rich_help_panel=DATA,
+    ),
+]
+
+
 def extract_videos(
-    videos: list[Path], *, max_gap: float = 0.5, show_progress: bool = True
+    videos: list[Path],
+    *,
+    max_gap: float = 0.5,
+    landmarker: str = "holistic",
+    show_progress: bool = True,
 ) -> list[Any]:
     """Extract every video (nothing written); the first bad one raises its error.
 
@@ -74,10 +88,12 @@ def extract_videos(
     for video in videos:
         bar, update = _progress(f"extracting {video.name}", show_progress and err.is_terminal)
         if bar is None:
-            results.append(extract_video(video, max_gap_s=max_gap))
+            results.append(extract_video(video, max_gap_s=max_gap, landmarker=landmarker))
             continue
         with bar:
-            results.append(extract_video(video, max_gap_s=max_gap, progress=update))
+            results.append(
+                extract_video(video, max_gap_s=max_gap, landmarker=landmarker, progress=update)
+            )
     return results
 
 
@@ -93,6 +109,7 @@ def extract(
         ),
     ],
     max_gap: MaxGap = 0.5,
+    landmarker: Landmarker = "holistic",
     overwrite: Annotated[
         bool,
         typer.Option(help="Replace clips of the same name in --out.", rich_help_panel=OUTPUT),
@@ -114,7 +131,9 @@ def extract(
                 f"{str(out_dir)!r} already holds clip(s) {', '.join(taken)}; pass --overwrite "
                 "to replace them"
             )
-    extractions = extract_videos(videos, max_gap=max_gap, show_progress=not as_json)
+    extractions = extract_videos(
+        videos, max_gap=max_gap, landmarker=landmarker, show_progress=not as_json
+    )
     written = []
     for extraction in extractions:
         wav, npz = extraction.save(out_dir)
@@ -131,7 +150,14 @@ def extract(
     )
 
 
-def video_experience(videos: list[Path], name: str, *, max_gap: float = 0.5, quiet: bool = False):
+def video_experience(
+    videos: list[Path],
+    name: str,
+    *,
+    max_gap: float = 0.5,
+    landmarker: str = "holistic",
+    quiet: bool = False,
+) -> tuple[Any, list[dict[str, Any]]]:
     """The :class:`~personalize.data.Experience` and quality reports of ``add-speaker --video``.
 
     Prints each quality report on stderr unless ``quiet``; returns
@@ -139,7 +165,9 @@ def video_experience(videos: list[Path], name: str, *, max_gap: float = 0.5, qui
     """
     from personalize.data.experience import Experience
 
-    extractions = extract_videos(videos, max_gap=max_gap, show_progress=not quiet)
+    extractions = extract_videos(
+        videos, max_gap=max_gap, landmarker=landmarker, show_progress=not quiet
+    )
     if not quiet:
         for extraction in extractions:
             err.print(extraction.quality.summary(), markup=False)

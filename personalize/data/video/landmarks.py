@@ -118,3 +118,36 @@ class HolisticLandmarker:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class PoseLandmarker(HolisticLandmarker):
+    """MediaPipe Pose alone: the body without the hand and face models Holistic also runs.
+
+    Hands then always come from the pose model's coarse hand points (position and direction of
+    each hand, no finger motion); for a quick look or a long video on a slow machine.
+    """
+
+    def __init__(
+        self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5
+    ) -> None:
+        mp = require_mediapipe()
+        self._graph = mp.solutions.pose.Pose(
+            static_image_mode=False,
+            model_complexity=MODEL_COMPLEXITY,
+            smooth_landmarks=True,
+            min_detection_confidence=min_detection_confidence,
+            min_tracking_confidence=min_tracking_confidence,
+        )
+
+    def __call__(self, rgb: np.ndarray) -> FrameLandmarks:
+        height, width = rgb.shape[:2]
+        result = self._graph.process(np.ascontiguousarray(rgb))
+        pose = _points(result.pose_landmarks, POSE_LANDMARKS, width, height)
+        if pose is None:
+            return FrameLandmarks()
+        vis = np.array([p.visibility for p in result.pose_landmarks.landmark], dtype=np.float64)
+        return FrameLandmarks(pose=pose, visibility=vis)
+
+
+LANDMARKERS = {"holistic": HolisticLandmarker, "pose": PoseLandmarker}
+"""``extract_video(landmarker=...)``: body and hands (default), or the body alone."""

@@ -29,7 +29,7 @@ from personalize.data.experience import Clip, Experience
 from personalize.data.poses import FPS, RSHOULDER, normalize
 from personalize.data.speaker_dir import resample_poses
 from personalize.data.video import decode
-from personalize.data.video.landmarks import FrameLandmarks, HolisticLandmarker
+from personalize.data.video.landmarks import LANDMARKERS, FrameLandmarks
 from personalize.data.video.mapping import (
     HAND_LANDMARKS,
     MP_LEFT_INDEX,
@@ -309,6 +309,7 @@ def extract_video(
     stride: int | None = None,
     max_seconds: float | None = None,
     trim: bool = True,
+    landmarker: str = "holistic",
     progress: Callable[[int, int], None] | None = None,
 ) -> VideoExtraction:
     """Extract one speaker's poses, per-joint confidences and audio features from a video.
@@ -322,6 +323,9 @@ def extract_video(
             more (3 at 50 fps, 2 at 30 fps, 1 at 25 fps).
         max_seconds: analyse only the first ``max_seconds`` of the video.
         trim: cut the stretches before the person is first seen and after they are last seen.
+        landmarker: ``"holistic"`` (body and hands, default) or ``"pose"`` (the body alone,
+            without the hand and face models; hands laid out from the pose model, no finger
+            motion).
         progress: called as ``progress(analysed, expected)`` after each analysed frame.
 
     Returns:
@@ -334,6 +338,8 @@ def extract_video(
         PoseError: nobody in view, or a dropout too long to fill (the stretch is named).
     """
     p = Path(path)
+    if landmarker not in LANDMARKERS:
+        raise ConfigError(f"landmarker must be one of {', '.join(LANDMARKERS)}, got {landmarker!r}")
     info = decode.probe(p)
     wave, audio_offset = decode.read_audio(info, SAMPLE_RATE)  # no audio: refuse before the work
     if stride is None:
@@ -345,11 +351,11 @@ def extract_video(
     if max_seconds is not None:
         expected = min(expected, math.ceil(max_seconds * afps))
     frames: list[FrameLandmarks] = []
-    with HolisticLandmarker() as landmarker:
+    with LANDMARKERS[landmarker]() as model:
         for time, rgb in decode.iter_frames(info, stride):
             if max_seconds is not None and time >= max_seconds:
                 break
-            frames.append(landmarker(rgb))
+            frames.append(model(rgb))
             if progress is not None:
                 progress(len(frames), expected)
     if not frames:
@@ -409,7 +415,7 @@ def load_video(
         path: a video file, or a list of them.
         speaker: the speaker's name; default: the first video's file name without suffix.
         **options: passed to :func:`extract_video` (``max_gap_s``, ``stride``, ``max_seconds``,
-            ``trim``).
+            ``trim``, ``landmarker``).
 
     Raises:
         the errors of :func:`extract_video`; nothing is written.
