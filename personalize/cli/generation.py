@@ -41,10 +41,7 @@ def generate(
     if out_file.suffix.lower() != ".npz":  # before loading the agent
         raise ConfigError(f"--out must end in .npz, got {str(out_file)!r}")
     agent = load_agent(agent_dir)
-    agent.registry.get(speaker)  # unknown speaker: fail before reading the audio
-    if not audio.is_file():
-        raise DataError(f"audio file {str(audio)!r} does not exist")
-    with spinner("generating", not as_json):
+    with spinner("generating", not as_json):  # checks the speaker, then reads the audio
         poses = agent.generate(audio, speaker=speaker).astype(np.float32)
     save_poses_file(out_file, poses, FPS, speaker=speaker)
     result = {
