@@ -180,3 +180,22 @@ def test_closed_form_shift_matches_autograd_through_the_head(mixture):
     assert float((diff > 1e-3).float().mean()) < 1e-3
     assert float(diff.max()) < 2e-2
     assert not torch.equal(fast, z)  # it moved
+
+
+def test_l_diff_uses_the_current_speakers_rows_not_every_row_shown_to_d(tiny_agent, tiny_corpus):
+    """On a replay-style batch (old speakers' real rows are adversarial too) L_diff and its mask
+    cover only the rows of the speaker being learned."""
+    from personalize.batching import WindowBank, merge_batches
+    from personalize.training import GanLoop, LoopConfig
+    from strategies.diffgan import DiffGANConfig, GroundingShift
+
+    model, stats = tiny_agent.model, tiny_agent.stats
+    centers = model.mode_centers.cpu().numpy()
+    new = WindowBank(tiny_corpus.targets[0].train.windows(), stats, 0, centers)
+    old = WindowBank(tiny_corpus.targets[1].train.windows(), stats, 0, centers, current=False)
+    batch = merge_batches([new.take(torch.arange(3)), old.take(torch.arange(5))])
+    assert bool(batch.adversarial.all()) and int(batch.current.sum()) == 3
+    plugin = GroundingShift(DiffGANConfig(shift_steps=2), 3)
+    loop = GanLoop(model, LoopConfig(), lambda loop: batch)
+    terms = plugin.g_losses(loop, batch, loop.generate(batch, None))
+    assert set(terms) == {"diff"} and plugin.last_mask.shape[0] == 3
