@@ -18,8 +18,10 @@ so that the event loop keeps serving other sockets while one stream computes.
 # (Request, WebSocket, UploadFile), which are imported inside create_app, at definition time.
 
 import asyncio
+import contextlib
 import hmac
 import json
+import logging
 import tempfile
 import time
 from importlib import resources
@@ -40,6 +42,8 @@ from personalize.server.protocol import (
     frames_message,
 )
 from personalize.streaming import LATENCY_PRESETS, GestureStream
+
+log = logging.getLogger(__name__)
 
 UPLOAD_SUFFIXES = {".wav", ".flac", ".ogg", ".mp3", ".m4a", ".webm", ".opus", ".aiff", ".aif"}
 """File types ``POST /generate`` accepts (decoded by soundfile or librosa)."""
@@ -64,16 +68,18 @@ def create_app(agent: Any, *, token: str | None = None, limits: Limits | None = 
         from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile, WebSocket
         from fastapi.responses import HTMLResponse, JSONResponse, Response
         from starlette.concurrency import run_in_threadpool
-        from starlette.websockets import WebSocketDisconnect
+        from starlette.websockets import WebSocketDisconnect, WebSocketState
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ConfigError("the server needs its extra: pip install 'personalize[serve]'") from exc
 
     limits = limits or Limits()
     app = FastAPI(title="personalize live avatars", version=str(PROTOCOL_VERSION))
     app.state.agent, app.state.limits, app.state.streams = agent, limits, 0
-    lookahead_ms = round(
-        GestureStream.from_agent(agent, agent.speakers[0].name).lookahead_s * 1000, 1
-    )
+    # Warm up: the first generator calls of a process are slow (allocations, kernel choice);
+    # without this the first client's stream starts behind and has to catch up.
+    warm = GestureStream.from_agent(agent, agent.speakers[0].name)
+    warm.push(np.random.default_rng(0).normal(0, 0.05, 16_000).astype(np.float32))
+    lookahead_ms = round(warm.lookahead_s * 1000, 1)
 
     def authorized(query_token: str | None, header: str | None) -> bool:
         if token is None:
@@ -176,6 +182,16 @@ def create_app(agent: Any, *, token: str | None = None, limits: Limits | None = 
             await _serve_socket(ws)
         except WebSocketDisconnect:
             pass
+        except Exception as exc:  # noqa: BLE001 - one socket's failure must not reach the server
+            # A client that left while its frames were computed makes the next send fail.
+            gone = ws.client_state == WebSocketState.DISCONNECTED or (
+                isinstance(exc, RuntimeError) and "websocket.close" in str(exc)
+            )
+            if not gone:
+                log.exception("live stream failed")
+                with contextlib.suppress(Exception):
+                    await ws.send_json(error("internal", "the server failed on this stream"))
+                    await ws.close(1011)
         finally:
             app.state.streams -= 1
 
