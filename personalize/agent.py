@@ -39,7 +39,7 @@ from personalize.model.adapters import AdaptedGenerator
 from personalize.packs import SpeakerCard, SpeakerPacksMixin, read_pack
 from personalize.registry import Registry, SpeakerRecord, validate_speaker_name
 from personalize.training import LoopPlugin
-from personalize.versioning import AgentState, VersionStore, model_from
+from personalize.versioning import AgentState, VersionStore
 
 if TYPE_CHECKING:  # pragma: no cover
     from personalize.training import PretrainResult
@@ -131,7 +131,6 @@ class Agent(SpeakerPacksMixin):
         self.adapters: dict[str, Any] = {}
         """Private per-speaker adapters (name → SpeakerAdapter), for ``adapter`` speakers."""
         self._store = VersionStore()
-        self._source_cache: tuple[str, GestureModel] | None = None
         self._store.commit(self._state(), action)
 
     # -- construction -------------------------------------------------------------------
@@ -224,7 +223,6 @@ class Agent(SpeakerPacksMixin):
         record = manifest.version(version) if version is not None else manifest.current
         agent = cls.__new__(cls)
         agent._store = store
-        agent._source_cache = None
         agent._adopt(store.load(record, device, manifest))
         return agent
 
@@ -557,16 +555,9 @@ class Agent(SpeakerPacksMixin):
             AgentStorageError: if the first version's weights are no longer available (an
                 agent detached from its directory after learning).
         """
-        first = self._store.versions[0]
-        if self._source_cache is None or self._source_cache[0] != first.weights:
-            if first.weights == self._store.current.weights:  # nothing learned yet
-                model = self.model.clone()
-            else:
-                model = model_from(first, self._store.fetch)
-            self._source_cache = (first.weights, model.to(self.model.device).eval())
-        registry = first.registry
+        registry = self._store.versions[0].registry
         row = registry.get(speaker).row if speaker in registry else registry.speakers[0].row
-        return self._source_cache[1], row
+        return self._store.source_model(self.model), row
 
     def generator_for(self, speaker: str) -> torch.nn.Module | None:
         """The generator override for one speaker: its adapter over the shared generator, or

@@ -118,6 +118,8 @@ class VersionStore:
         self.versions: list[VersionRecord] = list(versions)
         self._pending: dict[str, bytes] = {}
         """Blobs of versions not yet written to a directory (file name → bytes)."""
+        self._source: tuple[str, GestureModel] | None = None
+        """The first version's weights blob and its model (:meth:`source_model`'s cache)."""
 
     @classmethod
     def open(cls, path: str | Path) -> tuple[VersionStore, Manifest]:
@@ -205,6 +207,23 @@ class VersionStore:
             tensors = read_tensors(fetch(blob), f"adapter of {name}")
             adapters[name] = adapter_from(model.generator, registry.get(name), tensors)
         return AgentState(model, stats, registry, memory, adapters)
+
+    def source_model(self, current: GestureModel) -> GestureModel:
+        """The model of the first version (the agent as pretrained), on ``current``'s device,
+        in eval mode; built once and cached. ``current`` is the agent's model, used as it is
+        while nothing was learned.
+
+        Raises:
+            AgentStorageError: if the first version's weights are no longer available.
+        """
+        first = self.versions[0]
+        if self._source is None or self._source[0] != first.weights:
+            if first.weights == self.current.weights:  # nothing learned yet
+                model = current.clone()
+            else:
+                model = model_from(first, self.fetch)
+            self._source = (first.weights, model.to(current.device).eval())
+        return self._source[1]
 
     # -- writing ------------------------------------------------------------------------
     def snapshot(self, state: AgentState, action: str) -> tuple[VersionRecord, dict[str, bytes]]:
