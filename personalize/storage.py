@@ -226,7 +226,8 @@ def agent_lock(root: Path, timeout: float = 600.0) -> Iterator[None]:
     """Hold the agent's lock file; a second process waits up to ``timeout`` seconds.
 
     The lock is re-entrant within one thread: code that already holds it (e.g. the CLI around
-    ``Agent.load`` + ``learn_speaker``) can call methods that take it again (``Agent._commit``).
+    ``Agent.load`` + ``learn_speaker``) can call methods that take it again
+    (``VersionStore.commit``).
 
     Raises:
         AgentStorageError: if the lock cannot be taken in time.
