@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from personalize.errors import ConfigError, DataError
+from personalize.threads import available_cores
 
 
 @dataclass(frozen=True)
@@ -49,12 +50,11 @@ class PackJob:
 
 def learn_pack(job: PackJob) -> str:
     """Learn one speaker with ``adapter`` from the agent's base and write its pack."""
-    import torch
-
     from personalize.agent import Agent
     from personalize.data.speaker_dir import load_speaker
+    from personalize.threads import configure_threads
 
-    torch.set_num_threads(job.threads)
+    configure_threads(job.threads)
     agent = Agent.load(job.agent_dir, device="cpu")
     agent.path = None  # learn in memory: the agent directory is only changed by the merge
     experience = load_speaker(job.data_dir, job.speaker, "train")
@@ -105,7 +105,7 @@ def plan_jobs(
     names = sorted(speakers) if speakers else sorted(list_speakers(data_dir))
     if not names:
         raise DataError(f"no speaker folders in {str(data_dir)!r}")
-    threads = max(1, (os.cpu_count() or 1) // max(1, workers))
+    threads = max(1, available_cores() // max(1, workers))
     packs_dir = Path(packs_dir)
     packs_dir.mkdir(parents=True, exist_ok=True)
     return [

@@ -98,7 +98,7 @@ def test_cdiffgan_reminiscences_carry_pseudo_targets_and_cached_features(tiny_ag
     tiny_agent.learn_speaker(second.name, second.train.subset(minutes=1, seed=0),
                              strategy="cdiffgan", holdout=0, plugins=[spy], **FAST)  # fmt: skip
     for batch in spy.seen:
-        old = batch.select(~batch.real)
+        old = batch.select(~batch.current)
         assert len(old) and old.audio_features is not None
         with torch.no_grad():
             expected = previous.generator(old.audio, old.speaker, old.text)[0]
@@ -126,7 +126,8 @@ def test_source_inputs_kept_at_pretraining_are_rehearsed_by_cdiffgan(tiny_corpus
                         holdout=0, plugins=[spy], **FAST)  # fmt: skip
     for batch in spy.seen:
         assert int((batch.speaker == 0).sum()) == FAST["batch_size"] // 2  # j = 2
-        assert not bool(batch.real[batch.speaker == 0].any())
+        assert not bool(batch.current[batch.speaker == 0].any())
+        assert not bool(batch.adversarial[batch.speaker == 0].any())
     assert source.name in agent.memory  # still kept after learning
 
 

@@ -20,7 +20,6 @@ experience (the cell's agent directory commits every experience atomically).
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from personalize.continual import R_METRICS, Task, continual_run, r_matrices
 from personalize.data.experience import WINDOW, Experience
 from personalize.errors import ConfigError, DataError
+from personalize.threads import available_cores
 
 METRICS = R_METRICS
 """Metrics recorded in R matrices (:data:`personalize.continual.R_METRICS`; cells recorded
@@ -358,9 +358,9 @@ _WORKER: dict = {}
 
 
 def _init_worker(config_json: str, threads: int) -> None:
-    import torch
+    from personalize.threads import configure_threads
 
-    torch.set_num_threads(threads)
+    configure_threads(threads)
     config = BenchmarkConfig.model_validate_json(config_json)
     _WORKER.update(config=config, data=load_benchmark_data(config))
 
@@ -376,7 +376,7 @@ def _run_cells_in_parallel(
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = max(1, available_cores() // workers)
     done: dict[tuple[str, int], dict] = {}
     with ProcessPoolExecutor(
         workers,

@@ -83,7 +83,6 @@ def _root(
     threads: Threads = None,
 ) -> None:
     """Continual personalization of co-speech gesture generation."""
-    if threads is not None:
-        import torch
+    from personalize.threads import configure_threads
 
-        torch.set_num_threads(threads)
+    configure_threads(threads)

@@ -40,7 +40,7 @@ Wait = Annotated[
 Threads = Annotated[
     int | None,
     typer.Option(
-        help="CPU threads for torch (default: torch's choice; 1 is best on a busy machine).",
+        help="CPU threads for torch (default: the cores not busy with other work).",
         envvar="PERSONALIZE_THREADS",
         min=1,
     ),
