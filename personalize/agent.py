@@ -31,17 +31,24 @@ from personalize.baselines import baseline_scores
 from personalize.data.audio import audio_features
 from personalize.data.experience import Experience
 from personalize.data.poses import PoseStats
-from personalize.errors import AgentStorageError, ConfigError, DataError, PersonalizeError
+from personalize.errors import (
+    AgentStorageError,
+    ConfigError,
+    DataError,
+    DivergenceError,
+    PersonalizeError,
+)
 from personalize.evaluation import evaluate_model
 from personalize.inference import generate_sequence
 from personalize.model import GestureModel
 from personalize.model.adapters import AdaptedGenerator
 from personalize.packs import SpeakerCard, SpeakerPacksMixin, read_pack
 from personalize.registry import Registry, SpeakerRecord, validate_speaker_name
-from personalize.training import LoopPlugin
+from personalize.training import LoopPlugin, check_finite_model
 from personalize.versioning import AgentState, VersionStore
 
 if TYPE_CHECKING:  # pragma: no cover
+    from personalize.streaming import GestureStream
     from personalize.training import PretrainResult
 
 
@@ -169,10 +176,23 @@ class Agent(SpeakerPacksMixin):
                 benchmark sets; then ``cdiffgan`` forgets the source speakers
                 (docs/results.md).
             **settings: ``batch_size``, ``lr`` or model-config overrides.
+
+        Raises:
+            ConfigError: for a setting out of bounds (iterations >= 1, a seed in
+                0..2**32 - 1, ``personalize.training.pretrain_config``), before any data is
+                touched.
+            DivergenceError: when training stops being finite; no agent is made.
         """
-        if not math.isfinite(keep_inputs_minutes) or keep_inputs_minutes < 0:
-            raise ConfigError(f"keep_inputs_minutes must be >= 0, got {keep_inputs_minutes}")
-        from personalize.training import pretrain
+        from personalize.training import pretrain, pretrain_config
+
+        minutes = keep_inputs_minutes
+        if isinstance(minutes, bool) or not (0 <= minutes < math.inf):  # NaN fails too
+            raise ConfigError(f"keep_inputs_minutes must be a number >= 0, got {minutes!r}")
+        loop_keys = ("batch_size", "lr", "adv_weight", "mixture")
+        pretrain_config(  # every setting bounded before the data is touched
+            preset=preset, iterations=iterations, seed=seed, min_iterations=1,
+            **{k: settings[k] for k in loop_keys if k in settings},
+        )  # fmt: skip
 
         result = pretrain(
             train, preset=preset, iterations=iterations, seed=seed, validation=validation,
@@ -300,16 +320,31 @@ class Agent(SpeakerPacksMixin):
         """Registry records in learning order."""
         return list(self.registry.speakers)
 
-    def forget_speaker(self, name: str) -> None:
+    def forget_speaker(self, name: str, *, erase: bool = False) -> None:
         """Remove a speaker: its registry entry, its kept memory, and its style row's values.
 
         The row is reset to the mean of the remaining rows so that no trace of the speaker's
-        style stays in the table; other rows are unchanged.
+        style stays in the table; other rows are unchanged. Earlier versions still hold the
+        speaker (a rollback brings it back) unless ``erase``.
+
+        Args:
+            name: the speaker.
+            erase: also rewrite every earlier version without the speaker (its registry
+                record, memory, adapter and every style-table, latent and classifier row it
+                ever had; its name in the history's actions becomes ``(erased)``), in the same
+                atomic commit as the new version ``erase``, then remove the files no version
+                needs (:meth:`gc`). Version numbers and every other speaker stay as they were.
+                A speaker only earlier versions hold can be erased too.
 
         Raises:
-            UnknownSpeakerError: for a speaker the agent does not know.
+            UnknownSpeakerError: for a speaker the agent does not know (with ``erase``: that
+                no version holds).
+            ConfigError: with ``erase``, if another speaker was blended from this one.
             AgentStorageError: if the commit is refused; the agent is then unchanged.
         """
+        if erase:
+            self._erase_speaker(name)
+            return
         record = self.registry.get(name)
         with self._transaction(f"forget {name}"):
             self.registry.remove(name)
@@ -321,6 +356,33 @@ class Agent(SpeakerPacksMixin):
                 table = work.generator.style.weight
                 table[record.row] = table[rows].mean(0) if rows else 0.0
             self.model = work
+
+    def _erase_speaker(self, name: str) -> None:
+        """``forget_speaker(name, erase=True)``: see there."""
+        from personalize.versioning import reset_speaker_rows, speaker_rows
+
+        ever = speaker_rows(self._store.versions, name)
+        with self._store.erasing(name), self._transaction("erase"):
+            self.registry.speakers = [s for s in self.registry.speakers if s.name != name]
+            self.memory.pop(name, None)
+            self.adapters.pop(name, None)
+            keep = [s.row for s in self.registry.speakers]
+            work = copy.deepcopy(self.model)  # a copy, not a clone: no random initialization
+            reset_speaker_rows(work.state_dict(), sorted(ever - set(keep)), keep)
+            self.model = work
+
+    def gc(self) -> dict[str, Any]:
+        """Remove what no version needs: temporary files left by killed writes, blobs and
+        version files no version refers to (under the directory's lock). Never removes
+        anything a version refers to.
+
+        Returns:
+            ``{"removed": count, "bytes": total size, "paths": [...]}``.
+
+        Raises:
+            AgentStorageError: if the directory is corrupt (nothing is removed) or locked.
+        """
+        return self._store.gc().to_dict()
 
     def _row(self, speaker: str) -> int:
         return self.registry.get(speaker).row
@@ -355,14 +417,26 @@ class Agent(SpeakerPacksMixin):
             progress: show a progress bar.
             license: license/consent note for the speaker's data.
             plugins: loop plugins run with the strategy's training loops (e.g. logging).
-            **config: the strategy's settings (e.g. ``iterations=300``).
+            **config: the strategy's settings (e.g. ``iterations=300``), each bounded
+                (docs/strategies.md) and checked before anything else.
 
         Returns:
             A :class:`LearningReport`.
+
+        Raises:
+            ConfigError: for a bad setting (naming it and its bound), checked first, or a
+                known name without ``replace``.
+            DivergenceError: when training stops being finite (a loss, a gradient or a
+                weight is NaN or infinite); nothing is committed.
         """
         import strategies
         from strategies.base import LearningContext
 
+        # Settings first (every bound, ConfigError naming the setting), before anything of the
+        # experience or the model is touched.
+        plugin = strategies.make_strategy(strategy, **config)
+        if isinstance(holdout, bool) or not (0 <= holdout < 1):  # NaN fails the comparison
+            raise ConfigError(f"holdout must be a fraction in [0, 1), got {holdout!r}")
         validate_speaker_name(name)
         if name in self.registry and not replace:
             raise ConfigError(
@@ -370,7 +444,6 @@ class Agent(SpeakerPacksMixin):
             )
         if not isinstance(experience, Experience):
             raise DataError(f"experience must be an Experience, got {type(experience).__name__}")
-        plugin = strategies.make_strategy(strategy, **config)
         text_dim = self.model.config.text_dim
         if (text_dim > 0) != experience.has_text or (text_dim and experience.text_dim != text_dim):
             raise DataError(
@@ -405,10 +478,20 @@ class Agent(SpeakerPacksMixin):
             plugins=list(plugins),
         )
         start = time.perf_counter()
-        outcome = plugin.learn(ctx)
+        try:
+            outcome = plugin.learn(ctx)
+            adapter = outcome.adapter
+            # The loop checked what it trained; strategies may also write weights outside it
+            # (MineGAN's latent row), so the whole result is checked before anything commits.
+            extra = [adapter] if adapter is not None else []
+            check_finite_model(work, f"the model learned for {name!r}", *extra)
+        except DivergenceError as error:
+            raise DivergenceError(
+                f"learning {name!r} with {strategy} failed: {error}; nothing was committed "
+                f"(the agent is still at version {self.version})"
+            ) from None
         seconds = time.perf_counter() - start
         work.eval()
-        adapter = outcome.adapter
         gen = AdaptedGenerator(work.generator, adapter) if adapter is not None else None
         scores, baselines = {}, {}
         if held_out is not None:
@@ -461,6 +544,20 @@ class Agent(SpeakerPacksMixin):
         )
 
     # -- generation and evaluation ------------------------------------------------------
+    def stream(self, speaker: str, **settings: Any) -> GestureStream:
+        """A live stream of ``speaker``'s gestures: push audio chunks, get pose frames.
+
+        See :class:`~personalize.streaming.GestureStream` for the settings (``sample_rate``,
+        ``latency="live"|"offline"``, ``hop``, ``fade``, ``normalized``) and the lookahead
+        each gives.
+
+        Raises:
+            UnknownSpeakerError: ``speaker`` is not known to the agent.
+        """
+        from personalize.streaming import GestureStream
+
+        return GestureStream.from_agent(self, speaker, **settings)
+
     def generate(
         self,
         audio: str | Path | np.ndarray | None = None,

@@ -24,7 +24,7 @@ FAST = ["--strategy", "finetune", "--iterations", "20"]
 COMMANDS = [
     "demo", "synth", "pretrain", "add-speaker", "speakers", "generate", "render", "evaluate",
     "strategies", "benchmark", "forget", "history", "rollback", "add-speakers",
-    "export-speaker", "import-speaker",
+    "export-speaker", "import-speaker", "extract", "serve",
 ]  # fmt: skip
 
 

@@ -17,7 +17,10 @@ The commands are a thin shell over the Python API; this package holds one module
 - :mod:`~personalize.cli.packs`: add-speakers, export-speaker, import-speaker;
 - :mod:`~personalize.cli.generation`: generate, render, evaluate;
 - :mod:`~personalize.cli.experiments`: demo, benchmark;
-- :mod:`~personalize.cli.corpus`: synth.
+- :mod:`~personalize.cli.serve`: serve (the live-avatar server of the ``serve`` extra);
+- :mod:`~personalize.cli.corpus`: synth;
+- :mod:`~personalize.cli.video`: extract (and the video/format helpers of add-speaker,
+  generate and render).
 
 To add a command, write its function in the module of its group and register it below.
 """
@@ -27,6 +30,7 @@ from __future__ import annotations
 from personalize.cli.agents import (
     add_speaker,
     forget,
+    gc,
     history,
     list_strategies,
     pretrain,
@@ -38,10 +42,13 @@ from personalize.cli.corpus import synth
 from personalize.cli.experiments import benchmark, demo
 from personalize.cli.generation import evaluate, generate, render
 from personalize.cli.packs import add_speakers, export_speaker, import_speaker
+from personalize.cli.serve import serve
+from personalize.cli.video import extract
 
 # The commands, in the order `personalize --help` lists them.
 app.command()(demo)
 app.command()(synth)
+app.command()(extract)
 app.command()(pretrain)
 app.command("add-speaker")(add_speaker)
 app.command("add-speakers")(add_speakers)
@@ -51,11 +58,13 @@ app.command()(speakers)
 app.command()(generate)
 app.command()(render)
 app.command()(evaluate)
+app.command()(serve)
 app.command()(benchmark)
 app.command("strategies")(list_strategies)
 app.command()(forget)
 app.command()(history)
 app.command()(rollback)
+app.command()(gc)
 
 
 def main() -> None:
@@ -74,7 +83,9 @@ __all__ = [
     "demo",
     "evaluate",
     "export_speaker",
+    "extract",
     "forget",
+    "gc",
     "generate",
     "history",
     "import_speaker",
@@ -83,6 +94,7 @@ __all__ = [
     "pretrain",
     "render",
     "rollback",
+    "serve",
     "speakers",
     "synth",
 ]

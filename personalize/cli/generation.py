@@ -21,10 +21,28 @@ def generate(
         Path,
         typer.Option(
             "--out",
-            help="The .npz to write: poses (T, 52, 2) float32, fps 15.",
+            help="Where to write: a .npz (poses (T, 52, 2) float32, fps 15) for --format npz, "
+            "else a folder of per-frame files.",
             rich_help_panel=OUTPUT,
         ),
     ],
+    fmt: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            help="npz; openpose-json (OpenPose BODY_25 + hands per frame, in pixels of "
+            "--canvas); pose-images (OpenPose-colour skeletons on black, the images "
+            "pose-guided video models read).",
+            rich_help_panel=OUTPUT,
+        ),
+    ] = "npz",
+    canvas: Annotated[
+        str,
+        typer.Option(
+            help="WIDTHxHEIGHT in pixels of the openpose-json / pose-images canvas.",
+            rich_help_panel=OUTPUT,
+        ),
+    ] = "512x512",
     render_file: Annotated[
         Path | None,
         typer.Option(
@@ -36,16 +54,25 @@ def generate(
     """Generate a speaker's gestures for a speech audio file."""
     import numpy as np
 
-    from personalize.data.poses import FPS, save_poses_file
+    from personalize.cli.video import parse_canvas, write_generated
+    from personalize.data.poses import FPS
+    from personalize.export import FORMATS
 
-    if out_file.suffix.lower() != ".npz":  # before loading the agent
+    # Every option is checked before the agent is loaded.
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format must be one of {', '.join(FORMATS)}; got {fmt!r}")
+    if fmt == "npz" and out_file.suffix.lower() != ".npz":
         raise ConfigError(f"--out must end in .npz, got {str(out_file)!r}")
+    if fmt != "npz" and out_file.exists() and not out_file.is_dir():
+        raise ConfigError(f"--format {fmt} writes a folder; {str(out_file)!r} is a file")
+    size = parse_canvas(canvas)
     agent = load_agent(agent_dir)
     with spinner("generating", not as_json):  # checks the speaker, then reads the audio
         poses = agent.generate(audio, speaker=speaker).astype(np.float32)
-    save_poses_file(out_file, poses, FPS, speaker=speaker)
+    write_generated(poses, out_file, fmt, speaker=speaker, canvas=size)
     result = {
         "out": str(out_file),
+        "format": fmt,
         "frames": int(len(poses)),
         "seconds": len(poses) / FPS,
         "fps": FPS,
@@ -81,12 +108,26 @@ def render(
     ] = None,
     title: Annotated[str | None, typer.Option(help="Text above the animation.")] = None,
     size: Annotated[int, typer.Option(help="Side of each panel in pixels.", min=64)] = 320,
+    over_video: Annotated[
+        Path | None,
+        typer.Option(
+            help="Draw the poses over this video's frames instead (check a `personalize "
+            "extract`); OUT is .mp4, .gif or a folder of PNG frames.",
+        ),
+    ] = None,
 ) -> None:
-    """Render poses as a skeleton animation, optionally next to the truth."""
+    """Render poses as a skeleton animation, optionally next to the truth or over a video."""
     from personalize.data.poses import FPS
     from personalize.data.speaker_dir import load_poses_file
     from personalize.render import render_animation
 
+    if over_video is not None:
+        if truth is not None:
+            raise ConfigError("--over-video draws one skeleton; leave out --truth")
+        from personalize.cli.video import render_over
+
+        render_over(poses_file, over_video, out_file, size=max(size, 640))
+        return
     poses = load_poses_file(poses_file)
     real = load_poses_file(truth) if truth is not None else None
     if real is not None and len(real) != len(poses):

@@ -1,0 +1,87 @@
+"""``personalize generate --format`` writes what pose-driven tools read (issue 12)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+from typer.testing import CliRunner
+
+from personalize.cli import app
+from personalize.data.openpose import load_openpose
+from personalize.data.poses import neck_relative, normalize
+
+runner = CliRunner()
+
+
+@pytest.fixture
+def agent_dir(tiny_agent_dir, tmp_path) -> Path:
+    return Path(shutil.copytree(tiny_agent_dir, tmp_path / "agent"))
+
+
+@pytest.fixture
+def speech(tmp_path) -> Path:
+    t = np.arange(int(3.0 * 16000)) / 16000
+    wave = 0.3 * np.sin(2 * np.pi * 180 * t) * (0.5 + 0.5 * np.sin(2 * np.pi * 3 * t))
+    path = tmp_path / "talk.wav"
+    sf.write(path, wave.astype(np.float32), 16000)
+    return path
+
+
+def _speaker(agent_dir: Path) -> str:
+    from personalize import Agent
+
+    return Agent.load(agent_dir).registry.names()[0]
+
+
+def test_openpose_json_export_loads_back_to_the_generated_poses(agent_dir, speech, tmp_path):
+    speaker = _speaker(agent_dir)
+    npz, folder = tmp_path / "poses.npz", tmp_path / "openpose"
+    common = [str(agent_dir), "--speaker", speaker, "--audio", str(speech)]
+    assert runner.invoke(app, ["generate", *common, "--out", str(npz)]).exit_code == 0
+    result = runner.invoke(
+        app, ["generate", *common, "--out", str(folder), "--format", "openpose-json"]
+    )
+    assert result.exit_code == 0, result.output
+    poses = np.load(npz)["poses"]
+    files = sorted(folder.glob("*.json"))
+    assert len(files) == len(poses)
+    back = load_openpose(folder)
+    # The importer applies pose/normalize: joints relative to the neck, scaled so that the
+    # right shoulder is 167 from it; the neck keeps its (canvas) position. Compare there.
+    want = neck_relative(normalize(poses))
+    np.testing.assert_allclose(neck_relative(back), want, atol=0.05)
+
+
+def test_pose_images_are_written_one_per_frame(agent_dir, speech, tmp_path):
+    speaker = _speaker(agent_dir)
+    folder = tmp_path / "images"
+    result = runner.invoke(app, [
+        "generate", str(agent_dir), "--speaker", speaker, "--audio", str(speech),
+        "--out", str(folder), "--format", "pose-images", "--canvas", "256x192",
+    ])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    frames = sorted(folder.glob("*.png"))
+    assert len(frames) == 45
+    import imageio.v3 as iio
+
+    image = iio.imread(frames[10])
+    assert image.shape[:2] == (192, 256) and image.max() > 0
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [(["--format", "bvh"], "--format must be one of"),
+     (["--format", "openpose-json", "--canvas", "big"], "--canvas must be")],
+)  # fmt: skip
+def test_bad_format_options_fail_before_loading_the_agent(tmp_path, speech, args, needle):
+    missing = tmp_path / "no-agent"
+    result = runner.invoke(app, [
+        "generate", str(missing), "--speaker", "x", "--audio", str(speech),
+        "--out", str(tmp_path / "out"), *args,
+    ])  # fmt: skip
+    assert result.exit_code == 1
+    assert needle in result.output
