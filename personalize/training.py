@@ -45,18 +45,18 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 from torch import nn
 from torch.nn import functional as F
 
 from personalize.batching import Batch, SizeWeightedMix, WindowBank
 from personalize.data.experience import Experience, concat_windows
 from personalize.data.poses import PoseStats
-from personalize.errors import ConfigError, DataError
+from personalize.errors import ConfigError, DataError, DivergenceError
 from personalize.model import GestureModel, default_device, fit_modes, preset_config
 
 # ---------------------------------------------------------------------------------------------
@@ -110,34 +110,96 @@ def id_loss(style_logits: torch.Tensor, speaker: torch.Tensor) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------------------------------------
-# Configuration.
+# Configuration: bounded settings, checked before any data is touched.
+
+MAX_ITERATIONS = 10_000_000
+"""Most loop iterations a run may ask for (far beyond any schedule; a typo guard)."""
+MAX_BATCH_SIZE = 4096
+"""Largest batch (windows of 64 frames) a run may ask for."""
+MAX_LR = 1e6
+"""Largest learning rate accepted. Rates far above the defaults (1e-3) are accepted but
+diverge; the loop's health check then stops the run (:class:`DivergenceError`)."""
+MAX_WEIGHT = 1e6
+"""Largest loss weight accepted."""
+MAX_SEED = 2**32 - 1
+"""Largest seed of a strategy or of pretraining: scikit-learn's k-means and the seed of a
+second stage (``seed + 1``) must still accept it (torch takes up to 2**64 - 1, numpy any
+non-negative integer)."""
+
+Iterations = Annotated[int, Field(ge=1, le=MAX_ITERATIONS)]
+"""Loop iterations of a learning run: at least 1 (0 would commit an untrained speaker)."""
+BatchSize = Annotated[int, Field(ge=1, le=MAX_BATCH_SIZE)]
+LearningRate = Annotated[float, Field(gt=0, le=MAX_LR, allow_inf_nan=False)]
+Weight = Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]
+"""A loss weight: finite, >= 0 (0 drops the term)."""
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
+Beta = Annotated[float, Field(ge=0, lt=1)]
+"""One of Adam's two moment decay rates."""
 
 
-class LoopConfig(BaseModel):
-    """Settings of the GAN loop shared by pretraining and every strategy."""
+class Settings(BaseModel):
+    """Base of the SDK's training settings: unknown keys refused, booleans refused as numbers.
+
+    pydantic would read ``True`` as 1 for an ``int`` or ``float`` field; a boolean given for a
+    number is almost always a misplaced flag, so it is refused.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
-    iterations: int = 1000
-    batch_size: int = 32
-    lr: float = 1e-4
-    betas: tuple[float, float] = (0.5, 0.999)
-    grad_clip: float = 1.0
-    d_prob: float = 0.5
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_numbers(cls, value: Any, info: ValidationInfo) -> Any:
+        if isinstance(value, bool) and cls.model_fields[info.field_name].annotation is not bool:
+            raise ValueError("expected a number, got a boolean")
+        return value
+
+
+def settings_error(error: ValidationError, owner: str, valid: Iterable[str]) -> ConfigError:
+    """One readable :class:`ConfigError` for a pydantic error: each bad setting, its value and
+    the rule it breaks; the valid names too when a key is unknown."""
+    problems, unknown = [], False
+    for item in error.errors():
+        name = ".".join(str(part) for part in item["loc"]) or "settings"
+        if item["type"] == "extra_forbidden":
+            unknown = True
+            problems.append(f"unknown setting {name!r}")
+            continue
+        message = item["msg"].removeprefix("Value error, ")
+        if message.startswith("Input should be"):  # "lr=0: must be greater than 0"
+            message = "must be" + message.removeprefix("Input should be")
+        value = repr(item.get("input"))
+        value = value if len(value) <= 60 else value[:57] + "..."
+        problems.append(f"{name}={value}: {message[:1].lower()}{message[1:]}")
+    text = f"invalid settings for {owner}: " + "; ".join(problems)
+    if unknown:
+        text += f"\nvalid settings: {', '.join(sorted(valid))}"
+    return ConfigError(text)
+
+
+class LoopConfig(Settings):
+    """Settings of the GAN loop shared by pretraining and every strategy (bounded)."""
+
+    iterations: Annotated[int, Field(ge=0, le=MAX_ITERATIONS)] = 1000
+    """Iterations of :meth:`GanLoop.train` (0 runs none: pretraining's initialized model)."""
+    batch_size: BatchSize = 32
+    lr: LearningRate = 1e-4
+    betas: tuple[Beta, Beta] = (0.5, 0.999)
+    grad_clip: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    d_prob: Annotated[float, Field(ge=0, le=1)] = 0.5
     """Probability that an iteration is a D step (else a G step)."""
-    adv_weight: float = 1.0
-    adv_ramp: float = 0.3
+    adv_weight: Weight = 1.0
+    adv_ramp: Annotated[float, Field(ge=0, le=1)] = 0.3
     """Fraction of the iterations over which the adversarial weight ramps from 0 to full."""
     adversarial: Literal["l1", "wgan-gp"] = "l1"
     """Adversarial loss pair: ``l1`` (the published code: L1 of D's scores to 0/1 targets) or
     ``wgan-gp`` (Wasserstein critic with gradient penalty, as MineGAN)."""
-    gp_weight: float = 10.0
+    gp_weight: Weight = 10.0
     """λ_GP of the gradient penalty (``adversarial="wgan-gp"`` only)."""
-    rec_weight: float = 1.0
+    rec_weight: Weight = 1.0
     """Weight of L_rec in L_G (0 drops the paired reconstruction term, as MineGAN)."""
-    mix_weight: float = 1.0
-    id_weight: float = 0.1
-    noise_std: float = 1.0
+    mix_weight: Weight = 1.0
+    id_weight: Weight = 0.1
+    noise_std: Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)] = 1.0
     """Std of the per-window noise drawn while training (0 disables it)."""
     mixture: Literal["labels", "predicted"] = "labels"
     """What mixes the M sub-generators while training: the k-means ``labels`` of the target
@@ -145,7 +207,10 @@ class LoopConfig(BaseModel):
     H learns to pick it through L_mix) or H's ``predicted`` probabilities. Generation always
     uses H; rows that are not real (pseudo targets of remembered inputs) and batches without
     labels use H's probabilities either way."""
-    seed: int = 0
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
+    """Seeds the batch sampler (torch) and the D/G coin (numpy, ``seed + 1``). Wider than
+    :data:`MAX_SEED` because strategies derive stage seeds from theirs (MineGAN's
+    ``seed + 1``)."""
 
 
 @dataclass
@@ -451,10 +516,50 @@ class GanLoop:
         local_noise = None if noise is None else noise[rank::world]
         return batch.shard(rank, world), local_noise
 
-    def _clip_and_step(self, params: list[nn.Parameter], opt: torch.optim.Optimizer) -> float:
-        norm = torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip)
+    def _clip_and_step(
+        self, params: list[nn.Parameter], opt: torch.optim.Optimizer, step: str
+    ) -> float:
+        norm = float(torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip))
+        if not math.isfinite(norm):  # the step would write NaN into every weight it touches
+            raise self._diverged(f"the {step} step's gradient norm is {norm}")
         opt.step()
-        return float(norm)
+        return norm
+
+    # -- health ------------------------------------------------------------------------------
+    def _diverged(self, what: str) -> DivergenceError:
+        return DivergenceError(
+            f"training diverged at iteration {self.iteration + 1} of {self.total}: {what}; "
+            f"lower the learning rate (lr={self.config.lr:g}) or the loss weights"
+        )
+
+    def check_losses(self, losses: dict[str, float], step: str) -> None:
+        """Refuse a step whose loss terms are not finite (the floats the step already made).
+
+        Raises:
+            DivergenceError: naming the iteration and the non-finite terms.
+        """
+        bad = {k: v for k, v in losses.items() if not math.isfinite(v)}
+        if bad:
+            terms = ", ".join(f"{k}={v}" for k, v in bad.items())
+            raise self._diverged(f"the {step} step's losses are not finite ({terms})")
+
+    def check_weights(self) -> None:
+        """Refuse a run that left a trained weight non-finite (one pass over the parameters).
+
+        Raises:
+            DivergenceError: naming the first non-finite parameters.
+        """
+        params = list(self.g_params)
+        if self.train_critics:
+            params += list(self.critics.parameters())
+        bad = nonfinite_parameters(params, self.model, self.generator)
+        if bad:
+            shown = ", ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+            raise DivergenceError(
+                f"training diverged: after {self.total} iterations {shown} hold NaN or "
+                f"infinite values; lower the learning rate (lr={self.config.lr:g}) or the "
+                "loss weights"
+            )
 
     # -- steps -----------------------------------------------------------------------------
     def d_step(self, batch: Batch) -> dict[str, float]:
@@ -497,7 +602,7 @@ class GanLoop:
         several = bool((real_batch.speaker != real_batch.speaker[0]).any())
         loss_p = id_loss(style_logits, real_batch.speaker) * (1.0 if several else 0.0)
         (loss_d + loss_p).backward()
-        self._clip_and_step(list(self.critics.parameters()), self.d_opt)
+        self._clip_and_step(list(self.critics.parameters()), self.d_opt, "D")
         self._call("after_d_step")
         return {"d": float(loss_d.detach()), "style_encoder": float(loss_p.detach()), **logs}
 
@@ -519,7 +624,7 @@ class GanLoop:
         finally:
             for p in self.critics.parameters():
                 p.requires_grad_(True)
-        self._clip_and_step(self.g_params, self.g_opt)
+        self._clip_and_step(self.g_params, self.g_opt, "G")
         self._call("after_g_step")
         return {k: float(v.detach()) for k, v in terms.items()}
 
@@ -550,6 +655,11 @@ class GanLoop:
 
         If an iteration raises, every plugin's ``on_exception`` is called instead of
         ``after_training`` and the exception propagates.
+
+        Training health: each step's loss terms and gradient norm (floats the step computes
+        anyway, so no extra device synchronization) must be finite, and so must every trained
+        weight at the end of the run; otherwise :class:`DivergenceError` is raised (through
+        ``on_exception``), so no caller can keep a diverged model.
         """
         self.total = self.config.iterations if iterations is None else iterations
         self.model.train()
@@ -560,11 +670,14 @@ class GanLoop:
                 self.batch = self.batch_fn(self)
                 is_d = self.coin.random() < self.config.d_prob
                 losses = self.d_step(self.batch) if is_d else self.g_step(self.batch)
+                self.check_losses(losses, "D" if is_d else "G")
                 self.losses = losses
                 if losses:
                     self.history.append({"iteration": self.iteration, "d_step": is_d, **losses})
                 self._call("after_iteration")
                 self.iteration += 1
+            if self.total:
+                self.check_weights()
         except BaseException as error:
             for plugin in self.plugins:
                 plugin.on_exception(self, error)
@@ -572,6 +685,39 @@ class GanLoop:
         self._call("after_training")
         self.model.eval()
         return self
+
+
+def nonfinite_parameters(tensors: Iterable[torch.Tensor], *modules: nn.Module) -> list[str]:
+    """Names (from ``modules``' named parameters and buffers) of the non-finite ``tensors``.
+
+    One device synchronization when everything is finite; unnamed tensors are reported by
+    their position.
+    """
+    tensors = [t for t in tensors if t.is_floating_point()]
+    if not tensors:
+        return []
+    flags = torch.stack([torch.isfinite(t).all() for t in tensors])
+    if bool(flags.all()):
+        return []
+    names: dict[int, str] = {}
+    for module in modules:
+        for name, t in [*module.named_parameters(), *module.named_buffers()]:
+            names.setdefault(id(t), name)
+    return [names.get(id(t), f"tensor {i}") for i, t in enumerate(tensors) if not flags[i]]
+
+
+def check_finite_model(model: nn.Module, what: str, *extra: nn.Module) -> None:
+    """Refuse a model (and ``extra`` modules, e.g. an adapter) with a non-finite weight.
+
+    Raises:
+        DivergenceError: naming ``what`` and the first non-finite tensors.
+    """
+    modules = (model, *extra)
+    tensors = [t for m in modules for t in (*m.parameters(), *m.buffers())]
+    bad = nonfinite_parameters(tensors, *modules)
+    if bad:
+        shown = ", ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+        raise DivergenceError(f"{what} holds NaN or infinite values in {shown}")
 
 
 def progress_plugins(progress: bool | str) -> list[LoopPlugin]:
@@ -649,6 +795,50 @@ source model's held-out PCK stayed at the mean-pose baseline (0.598 vs 0.593 at 
 iterations, 0.585 at 3000), with 0.1 it reaches 0.647; FID is similar (14.6 vs 14.0)."""
 
 
+class _PretrainSeed(Settings):
+    """Pretraining's seed also seeds scikit-learn's k-means, which takes 0..2**32 - 1."""
+
+    seed: Seed = 0
+
+
+def pretrain_config(
+    *,
+    preset: str = "cpu",
+    iterations: int | None = None,
+    batch_size: int = 32,
+    lr: float = 5e-4,
+    seed: int = 0,
+    adv_weight: float = PRETRAIN_ADV_WEIGHT,
+    mixture: str = "labels",
+    min_iterations: int = 0,
+) -> LoopConfig:
+    """The loop settings of :func:`pretrain`, validated before any data is touched.
+
+    ``iterations=None`` takes the preset's schedule (:data:`PRETRAIN_ITERATIONS`); the seed
+    must lie in 0..:data:`MAX_SEED`; ``min_iterations=1`` refuses a run of no iterations (what
+    :meth:`personalize.Agent.pretrain` asks: an agent of an untrained model is no agent).
+
+    Raises:
+        ConfigError: naming each bad setting.
+    """
+    preset_config(preset)  # an unknown preset name is refused here, before any data
+    if iterations is None:
+        iterations = PRETRAIN_ITERATIONS.get(preset, 4000)
+    raw = dict(iterations=iterations, batch_size=batch_size, lr=lr, seed=seed,
+               adv_weight=adv_weight, mixture=mixture)  # fmt: skip
+    try:
+        _PretrainSeed(seed=seed)
+        config = LoopConfig(**raw)
+    except ValidationError as error:
+        raise settings_error(error, "pretraining", raw) from None
+    if config.iterations < min_iterations:
+        raise ConfigError(
+            f"invalid settings for pretraining: iterations={iterations!r}: must be at least "
+            f"{min_iterations}"
+        )
+    return config
+
+
 def pretrain(
     train: Experience | Sequence[Experience],
     *,
@@ -674,7 +864,8 @@ def pretrain(
     Args:
         train: one experience per source speaker (row i of the style table is speaker i).
         preset: model size preset (``cpu`` or ``paper``).
-        iterations: loop iterations (each a D or G step); default 1000 (``cpu``) or 4000.
+        iterations: loop iterations (each a D or G step); default 1000 (``cpu``) or 4000;
+            0 returns the initialized model (statistics, normalization and modes fitted).
         batch_size: global batch size (split across ranks under torchrun).
         lr: Adam learning rate.
         seed: seeds initialization, sampling and noise: the same seed gives the same model.
@@ -692,9 +883,19 @@ def pretrain(
 
     Returns:
         A :class:`PretrainResult` with the trained model in eval mode.
+
+    Raises:
+        ConfigError: for a setting out of bounds (:func:`pretrain_config`), before any data
+            is touched.
+        DivergenceError: when training stops being finite; no model is returned.
     """
     from personalize.evaluation import evaluate_model, mean_pose_scores
 
+    loop_config = pretrain_config(
+        preset=preset, iterations=iterations, batch_size=batch_size, lr=lr, seed=seed,
+        adv_weight=adv_weight, mixture=mixture,
+    )  # fmt: skip
+    iterations = loop_config.iterations
     experiences = _as_list(train)
     names = [e.speaker for e in experiences]
     if len(set(names)) != len(names):
@@ -720,15 +921,6 @@ def pretrain(
         model.to(device)
         centers = model.mode_centers.cpu().numpy()
         banks = [WindowBank(w, stats, row, centers, device=device) for row, w in enumerate(windows)]
-        iterations = iterations if iterations is not None else PRETRAIN_ITERATIONS.get(preset, 4000)
-        loop_config = LoopConfig(
-            iterations=iterations,
-            batch_size=batch_size,
-            lr=lr,
-            seed=seed,
-            adv_weight=adv_weight,
-            mixture=mixture,
-        )
         start = time.perf_counter()
         loop = GanLoop(
             model, loop_config, uniform_mix(banks, batch_size),
@@ -736,6 +928,7 @@ def pretrain(
         )  # fmt: skip
         loop.train()
         seconds = time.perf_counter() - start
+        check_finite_model(model, "the pretrained model")  # the loop checked what it trained
         result = PretrainResult(
             model=model, stats=stats, speakers=names, iterations=iterations, seconds=seconds,
             history=loop.history,

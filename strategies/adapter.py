@@ -22,6 +22,7 @@ import copy
 from pydantic import Field
 
 from personalize.model.adapters import DEFAULT_BLOCKS, AdaptedGenerator, SpeakerAdapter
+from personalize.training import MAX_WEIGHT, Iterations, LearningRate, Weight
 from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from strategies.registry import register
 
@@ -29,18 +30,18 @@ from strategies.registry import register
 class AdapterConfig(StrategyConfig):
     """Settings of ``adapter`` (defaults chosen by bench/bench_adapter.py)."""
 
-    rank: int = Field(4, ge=1)
-    """Rank r of every low-rank delta."""
-    blocks: list[str] = Field(default_factory=lambda: list(DEFAULT_BLOCKS))
-    """Generator blocks that get deltas."""
-    alpha: float = 1.0
-    """Scale of the deltas, ΔW = α / r · B A."""
-    iterations: int = 300
-    lr: float = 3e-3
+    rank: int = Field(4, ge=1, le=256)
+    """Rank r of every low-rank delta (1 to 256)."""
+    blocks: list[str] = Field(default_factory=lambda: list(DEFAULT_BLOCKS), min_length=1)
+    """Generator blocks that get deltas (at least one)."""
+    alpha: float = Field(1.0, gt=0, le=MAX_WEIGHT, allow_inf_nan=False)
+    """Scale of the deltas, ΔW = α / r · B A (finite, > 0)."""
+    iterations: Iterations = 300
+    lr: LearningRate = 3e-3
     """Adapters start at zero and are small: a larger step than full fine-tuning. Measured on
     oliver (2 min): held-out PCK 0.78 after 300 iterations at 3e-3, 0.45 at 1e-3 (which needs
     600 to reach 0.76); rank 2, 4 and 8 are within 0.015 of each other."""
-    id_weight: float = 1.0
+    id_weight: Weight = 1.0
 
 
 @register

@@ -11,14 +11,26 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict
+from pydantic import ValidationError
 
 from personalize.batching import WindowBank
 from personalize.data.experience import Experience
 from personalize.data.poses import PoseStats
 from personalize.memory import Keeps, SpeakerMemory
 from personalize.model import GestureModel
-from personalize.training import GanLoop, LoopConfig, LoopPlugin, progress_plugins
+from personalize.training import (
+    BatchSize,
+    GanLoop,
+    Iterations,
+    LearningRate,
+    LoopConfig,
+    LoopPlugin,
+    Seed,
+    Settings,
+    Weight,
+    progress_plugins,
+    settings_error,
+)
 
 __all__ = [
     "Keeps",
@@ -30,25 +42,32 @@ __all__ = [
 ]
 
 
-class StrategyConfig(BaseModel):
-    """Settings every strategy has (SPEC 5 defaults, CPU-sized iteration count)."""
+class StrategyConfig(Settings):
+    """Settings every strategy has (SPEC 5 defaults, CPU-sized iteration count).
 
-    model_config = ConfigDict(extra="forbid")
+    Every setting is bounded (``docs/strategies.md``, "Settings and their bounds"): unknown
+    keys, booleans given for numbers, NaN or infinite values and values out of range are
+    refused when the config is built, before any data is touched. A subclass that overrides
+    a default keeps the bound by reusing the type (``iterations: Iterations = 300``).
+    """
 
-    iterations: int = 600
-    """Loop iterations (each a D or a G step). The published setting is 4000 at lr 1e-4."""
-    batch_size: int = 32
-    lr: float = 1e-3
-    """Adam step size. Departure from SPEC 5 (1e-4): the CPU schedule is 600 iterations, not
-    4000, and at 1e-4 a 2-minute speaker is far from learned after 600 (finetune held-out PCK
-    0.38 vs 0.76 at 1e-3; ``docs/performance.md``)."""
-    seed: int = 0
-    adv_weight: float = 0.1
+    iterations: Iterations = 600
+    """Loop iterations (each a D or a G step), 1 to 10**7. The published setting is 4000 at
+    lr 1e-4."""
+    batch_size: BatchSize = 32
+    """Windows per batch, 1 to 4096."""
+    lr: LearningRate = 1e-3
+    """Adam step size, > 0 and at most 1e6. Departure from SPEC 5 (1e-4): the CPU schedule is
+    600 iterations, not 4000, and at 1e-4 a 2-minute speaker is far from learned after 600
+    (finetune held-out PCK 0.38 vs 0.76 at 1e-3; ``docs/performance.md``)."""
+    seed: Seed = 0
+    """Seeds the holdout split, sampling and initialization: 0 to 2**32 - 1."""
+    adv_weight: Weight = 0.1
     """Weight of L_adv. Departure from SPEC 5 (1): against the reused source discriminator a
     weight of 1 stalls learning (finetune PCK 0.30 after 600 iterations, below the source
     model's 0.32), as in pretraining (``personalize.training.PRETRAIN_ADV_WEIGHT``)."""
-    mix_weight: float = 1.0
-    id_weight: float = 0.1
+    mix_weight: Weight = 1.0
+    id_weight: Weight = 0.1
     mixture: Literal["labels", "predicted"] = "labels"
     """What mixes the sub-generators in training (``LoopConfig.mixture``): the target's
     k-means labels, as Mix-StAGE trains, or the classifier's predictions (the behaviour
@@ -147,7 +166,23 @@ class Strategy:
     def __init__(self, config: StrategyConfig | None = None, **settings):
         if config is not None and settings:
             raise TypeError("pass either a config or keyword settings, not both")
-        self.config = config if config is not None else self.Config(**settings)
+        if config is None:
+            config = self.validate_settings(**settings)
+        self.config = config
+
+    @classmethod
+    def validate_settings(cls, **settings) -> StrategyConfig:
+        """This strategy's config from keyword settings, every bound checked.
+
+        Raises:
+            ConfigError: naming each bad setting and its bound (and the valid names when a
+                key is unknown).
+        """
+        try:
+            return cls.Config(**settings)
+        except ValidationError as error:
+            owner = f"strategy {cls.name!r}" if cls.name else cls.__name__
+            raise settings_error(error, owner, cls.Config.model_fields) from None
 
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         raise NotImplementedError

@@ -32,7 +32,6 @@ Notes on the implementation:
 from __future__ import annotations
 
 import torch
-from pydantic import Field
 
 from personalize.batching import (
     Batch,
@@ -42,7 +41,7 @@ from personalize.batching import (
     new_speaker_rows,
     pseudo_targets,
 )
-from personalize.training import GanLoop, GeneratorOutput, LoopPlugin
+from personalize.training import GanLoop, GeneratorOutput, LoopPlugin, Weight
 from strategies.base import LearningContext, StrategyOutcome
 from strategies.diffgan import DiffGAN, DiffGANConfig
 from strategies.registry import register
@@ -51,7 +50,7 @@ from strategies.registry import register
 class CDiffGANConfig(DiffGANConfig):
     """Settings of ``cdiffgan``: DiffGAN's, plus the alignment weight."""
 
-    ccf_weight: float = Field(1.0, ge=0)
+    ccf_weight: Weight = 1.0
     """Weight of L_ccf."""
 
 

@@ -30,7 +30,7 @@ from pydantic import Field
 
 from personalize.batching import Batch
 from personalize.model import GestureModel
-from personalize.training import GanLoop, GeneratorOutput, LoopPlugin
+from personalize.training import GanLoop, GeneratorOutput, LearningRate, LoopPlugin, Weight
 from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from strategies.registry import register
 
@@ -40,17 +40,20 @@ DEFAULT_TRAINABLE = ["decoder", "output", "cluster", "style"]
 class DiffGANConfig(StrategyConfig):
     """Settings of ``diffgan`` (and the DiffGAN part of ``cdiffgan``)."""
 
-    adapted_block: str = "decoder.3"
-    """Block l whose activation is shifted ("layer 5" in the paper's ablation numbering)."""
-    k: int = Field(10, ge=1)
-    """Time steps kept by the grounding-shift mask (of 64)."""
-    shift_steps: int = Field(100, ge=1)
-    """SGD steps of the z* optimization per G step."""
-    shift_lr: float = 1.0
-    diff_weight: float = 1.0
-    trainable: list[str] = Field(default_factory=lambda: list(DEFAULT_TRAINABLE))
-    """Generator blocks trained (the style encoder is always trained on real poses)."""
-    id_weight: float = 1.0
+    adapted_block: str = Field("decoder.3", pattern=r"^decoder\.\d{1,3}$")
+    """Block l whose activation is shifted ("layer 5" in the paper's ablation numbering); a
+    ``decoder.K`` block."""
+    k: int = Field(10, ge=1, le=64)
+    """Time steps kept by the grounding-shift mask (1 to 64, the window's length)."""
+    shift_steps: int = Field(100, ge=1, le=10_000)
+    """SGD steps of the z* optimization per G step (1 to 10 000)."""
+    shift_lr: LearningRate = 1.0
+    """Step size of the z* optimization (finite, > 0)."""
+    diff_weight: Weight = 1.0
+    trainable: list[str] = Field(default_factory=lambda: list(DEFAULT_TRAINABLE), min_length=1)
+    """Generator blocks trained (at least one; the style encoder is always trained on real
+    poses)."""
+    id_weight: Weight = 1.0
 
 
 def block_index(model: GestureModel, name: str) -> int:

@@ -23,7 +23,7 @@ from torch.nn import functional as F
 
 from personalize.batching import Batch
 from personalize.model import Generator
-from personalize.training import GanLoop, GeneratorOutput, LoopPlugin
+from personalize.training import GanLoop, GeneratorOutput, LoopPlugin, Weight
 from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from strategies.mergan_jtr import random_rows
 from strategies.registry import register
@@ -32,7 +32,7 @@ from strategies.registry import register
 class MerganRAConfig(StrategyConfig):
     """Settings of ``mergan-ra``."""
 
-    ra_weight: float = 1.0
+    ra_weight: Weight = 1.0
     """Weight of L_RA."""
 
 

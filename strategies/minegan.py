@@ -37,7 +37,7 @@ from torch import nn
 from personalize.batching import WindowBank
 from personalize.errors import ConfigError
 from personalize.model import GestureModel
-from personalize.training import GanLoop, LoopPlugin, seeded_rng
+from personalize.training import GanLoop, LoopPlugin, Weight, seeded_rng
 from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from strategies.registry import register
 
@@ -48,15 +48,15 @@ INPUT_ENCODERS = ("encoder.", "text_proj.")
 class MineGANConfig(StrategyConfig):
     """Settings of ``minegan``."""
 
-    miner_hidden: int = Field(64, ge=1)
-    """Width of the miner's hidden layer."""
+    miner_hidden: int = Field(64, ge=1, le=4096)
+    """Width of the miner's hidden layer (1 to 4096)."""
     mining_fraction: float = Field(0.5, gt=0.0, lt=1.0)
     """Fraction of the iterations spent in stage 1 (generator frozen)."""
-    gp_weight: float = 10.0
+    gp_weight: Weight = 10.0
     """λ_GP of the WGAN-GP gradient penalty."""
-    mix_weight: float = 0.0
+    mix_weight: Weight = 0.0
     """L_mix is a paired per-frame term; MineGAN has no paired loss, so it is off by default."""
-    adv_weight: float = 1.0
+    adv_weight: Weight = 1.0
     """The adversarial term is MineGAN's only training signal (no L1), so it keeps weight 1."""
 
 

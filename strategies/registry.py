@@ -9,7 +9,10 @@ from __future__ import annotations
 
 from importlib.metadata import entry_points
 
+from pydantic import ValidationError
+
 from personalize.errors import ConfigError, UnknownStrategyError
+from personalize.training import settings_error
 from strategies.base import Strategy
 
 ENTRY_POINT_GROUP = "personalize.strategies"
@@ -78,7 +81,11 @@ def make_strategy(name: str, **settings) -> Strategy:
     cls = get_strategy(name)
     try:
         return cls(cls.Config(**settings))
-    except ValueError as err:
+    except ValidationError as error:
+        raise settings_error(error, f"strategy {name!r}", cls.Config.model_fields) from None
+    except ConfigError:
+        raise
+    except ValueError as err:  # a third-party config's own check
         valid = ", ".join(sorted(cls.Config.model_fields))
         raise ConfigError(
             f"invalid settings for strategy {name!r}: {err}\nvalid settings: {valid}"
