@@ -19,6 +19,7 @@ from personalize.cli.options import (
     TRAINING,
     AgentDir,
     Wait,
+    check_minutes,
     iterations_option,
     json_flag,
     license_option,
@@ -88,8 +89,15 @@ def pretrain(
 
     Trains on `DATA/SPEAKER/train` and scores on `DATA/SPEAKER/test` when it exists.
     """
-    from personalize.agent import Agent
+    import math
 
+    from personalize.agent import Agent
+    from personalize.training import pretrain_config
+
+    # Settings first: a bad one is refused before the data is read.
+    pretrain_config(preset=preset, iterations=iterations, seed=seed, min_iterations=1)
+    if not math.isfinite(keep_inputs_minutes):
+        raise ConfigError(f"--keep-inputs-minutes must be a number >= 0, got {keep_inputs_minutes}")
     if (agent_dir / "manifest.json").exists():
         raise ConfigError(
             f"{str(agent_dir)!r} already holds an agent; choose a new folder (or add speakers "
@@ -219,12 +227,13 @@ def add_speaker(
     import strategies
     from personalize.registry import validate_speaker_name
 
-    validate_speaker_name(name)
     config: dict[str, Any] = parse_settings(settings)
     config["seed"] = seed
     if iterations is not None:
         config["iterations"] = iterations
-    strategies.make_strategy(strategy, **config)  # fail fast on a bad name or setting
+    strategies.make_strategy(strategy, **config)  # settings first: before any data is read
+    check_minutes(minutes)
+    validate_speaker_name(name)
     with locked(agent_dir, wait, quiet=as_json):
         agent = load_agent(agent_dir)
         if name in agent.registry and not replace:  # before loading the data

@@ -76,10 +76,15 @@ def add_speakers(
     processes; the packs are merged under the agent's lock as one new version. A failure in any
     speaker leaves the agent unchanged.
     """
+    import strategies
     from personalize import parallel
     from personalize.data.speaker_dir import list_speakers
     from personalize.storage import read_manifest
 
+    settings: dict[str, Any] = {"seed": seed}
+    if iterations is not None:
+        settings["iterations"] = iterations
+    strategies.make_strategy("adapter", **settings)  # settings first: before any data is read
     check_minutes(minutes)
     if not data.is_dir():
         raise DataError(f"data folder {str(data)!r} does not exist")
@@ -88,9 +93,6 @@ def add_speakers(
     taken = [n for n in names if n in known]
     if taken:
         raise ConfigError(f"the agent already knows {', '.join(taken)}; nothing was learned")
-    settings: dict[str, Any] = {"seed": seed}
-    if iterations is not None:
-        settings["iterations"] = iterations
     if not as_json:
         err.print(f"learning {len(names)} speakers with {workers} worker(s)…", markup=False)
     with spinner("learning adapters", not as_json):
