@@ -8,12 +8,20 @@ the state of any version. An agent bound to a directory commits under the direct
 refuses to commit (or save) over a directory another process has changed since; an agent in
 memory only keeps its blobs until it is saved.
 
-The on-disk format (manifest, blobs, checksums, lock) is :mod:`personalize.storage`'s.
+A speaker can also be erased from the whole history (:meth:`VersionStore.erasing`,
+:func:`erase_history`): every version is rewritten without its registry record, memory, adapter
+and style-table rows, and what no version needs any more is then collected
+(:meth:`VersionStore.gc`).
+
+The on-disk format (head, version files, blobs, checksums, lock) is
+:mod:`personalize.storage`'s.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -26,16 +34,18 @@ from safetensors.torch import save as save_safetensors
 
 from personalize import __version__
 from personalize.data.poses import PoseStats
-from personalize.errors import AgentStorageError
+from personalize.errors import AgentStorageError, ConfigError, UnknownSpeakerError
 from personalize.model import GestureModel, ModelConfig, default_device
 from personalize.model.adapters import SpeakerAdapter
 from personalize.registry import Registry, SpeakerRecord
 from personalize.storage import (
     BLOBS,
     MANIFEST,
+    GcReport,
     Manifest,
     VersionRecord,
     agent_lock,
+    collect_garbage,
     read_blob,
     read_manifest,
     sha256_bytes,
@@ -97,6 +107,127 @@ def model_from(record: VersionRecord, fetch: Callable[[str], bytes]) -> GestureM
     return GestureModel.from_config_and_tensors(config, tensors, f"{BLOBS}/{record.weights}")
 
 
+SPEAKER_ROW_TENSORS = (
+    "generator.style.weight",
+    "generator.latent.weight",
+    "style_encoder.classify.weight",
+    "style_encoder.classify.bias",
+)
+"""The weights with one row per speaker (the style table, the latent table, the style
+encoder's classifier): what an erasure resets."""
+
+ERASED = "(erased)"
+"""What an erased speaker's name becomes in the actions of the history."""
+
+
+def reset_speaker_rows(
+    tensors: dict[str, torch.Tensor], rows: Sequence[int], keep: Sequence[int]
+) -> bool:
+    """Set ``rows`` of every per-speaker weight (:data:`SPEAKER_ROW_TENSORS`) to the mean of
+    the ``keep`` rows (zeros when none), in place. Rows a table does not have are skipped.
+
+    Returns:
+        Whether any value changed.
+    """
+    changed = False
+    with torch.no_grad():
+        for key in SPEAKER_ROW_TENSORS:
+            table = tensors.get(key)
+            if table is None:
+                continue
+            targets = [r for r in rows if 0 <= r < table.shape[0]]
+            if not targets:
+                continue
+            kept = [r for r in keep if 0 <= r < table.shape[0] and r not in targets]
+            fill = table[kept].mean(0) if kept else torch.zeros_like(table[0])
+            if not torch.equal(table[targets], fill.expand_as(table[targets])):
+                table[targets] = fill
+                changed = True
+    return changed
+
+
+def speaker_rows(versions: Sequence[VersionRecord], name: str) -> set[int]:
+    """Every style row ``name`` had in any version (a speaker learned again gets a new row)."""
+    return {s.row for v in versions for s in v.registry.speakers if s.name == name}
+
+
+def _erase_action(action: str, name: str) -> str:
+    verb, _, rest = action.partition(" ")
+    names = rest.split(", ") if rest and verb in {"learn", "forget", "import", "blend"} else []
+    if name not in names:
+        return action
+    return f"{verb} " + ", ".join(ERASED if n == name else n for n in names)
+
+
+def check_erasable(versions: Sequence[VersionRecord], name: str) -> None:
+    """Refuse to erase a speaker no version knows, or one another speaker was blended from.
+
+    Raises:
+        UnknownSpeakerError: if no version holds ``name``.
+        ConfigError: naming the blend made from ``name`` (erase that speaker first).
+    """
+    if not any(name in v.registry or name in v.memory or name in v.adapters for v in versions):
+        known = sorted({n for v in versions for n in v.registry.names()})
+        raise UnknownSpeakerError(
+            f"speaker {name!r} is in no version of the agent; speakers in its history: "
+            f"{', '.join(known) or 'none'}"
+        )
+    for v in versions:
+        for s in v.registry.speakers:
+            if s.name != name and name in (s.strategy_config.get("blend") or []):
+                raise ConfigError(
+                    f"speaker {s.name!r} (version {v.version}) was blended from {name!r}; "
+                    f"erase {s.name!r} first"
+                )
+
+
+def erase_history(
+    versions: Sequence[VersionRecord], name: str, fetch: Callable[[str], bytes]
+) -> tuple[list[VersionRecord], dict[str, bytes]]:
+    """Every version rewritten without ``name``: no registry record, memory or adapter, the
+    style-table rows it ever had reset to the mean of the version's other speakers' rows, and
+    its name in the actions replaced by :data:`ERASED`. Version numbers, times and every other
+    speaker are unchanged.
+
+    Returns:
+        The new records, and the new weights blobs they refer to (file name → bytes).
+    """
+    check_erasable(versions, name)
+    rows = speaker_rows(versions, name)
+    blobs: dict[str, bytes] = {}
+    rewritten: dict[tuple[str, tuple[int, ...]], str] = {}
+    out = []
+    for v in versions:
+        others = [s for s in v.registry.speakers if s.name != name]
+        keep = [s.row for s in others]
+        reset = sorted(rows - set(keep))
+        weights = v.weights
+        key = (v.weights, tuple(keep))
+        if reset and key not in rewritten:
+            tensors = dict(read_tensors(fetch(v.weights), f"weights of version {v.version}"))
+            rewritten[key] = v.weights
+            if reset_speaker_rows(tensors, reset, keep):
+                data = tensor_bytes(tensors)
+                rewritten[key] = f"{sha256_bytes(data)}.safetensors"
+                blobs[rewritten[key]] = data
+        if reset:
+            weights = rewritten[key]
+        registry = v.registry.model_copy(deep=True)
+        registry.speakers = [s for s in registry.speakers if s.name != name]
+        out.append(
+            v.model_copy(
+                update={
+                    "action": _erase_action(v.action, name),
+                    "weights": weights,
+                    "memory": {k: b for k, b in v.memory.items() if k != name},
+                    "adapters": {k: b for k, b in v.adapters.items() if k != name},
+                    "registry": registry,
+                }
+            )
+        )
+    return out, blobs
+
+
 def _same_directory(a: Path, b: Path) -> bool:
     try:
         return a.resolve() == b.resolve()
@@ -120,6 +251,8 @@ class VersionStore:
         """Blobs of versions not yet written to a directory (file name → bytes)."""
         self._source: tuple[str, GestureModel] | None = None
         """The first version's weights blob and its model (:meth:`source_model`'s cache)."""
+        self._erase: str | None = None
+        """A speaker the next commit erases from every earlier version (:meth:`erasing`)."""
 
     @classmethod
     def open(cls, path: str | Path) -> tuple[VersionStore, Manifest]:
@@ -186,7 +319,7 @@ class VersionStore:
         Raises:
             AgentStorageError: naming the blob or config that is missing or invalid.
         """
-        from strategies.base import SpeakerMemory
+        from personalize.memory import SpeakerMemory
 
         def fetch(name: str) -> bytes:
             return self.fetch(name, manifest)
@@ -265,23 +398,46 @@ class VersionStore:
         """
         record, blobs = self.snapshot(state, action)
         if self.path is None:
+            history = self.versions
+            if self._erase is not None:
+                history, rewritten = erase_history(history, self._erase, self.fetch)
+                blobs.update(rewritten)
             self._pending.update(blobs)
-            self.versions.append(record)
+            self.versions = [*history, record]
+            if self._erase is not None:
+                self.gc()  # drop the erased speaker's blobs from memory too
             return record
         root = self.path
         with agent_lock(root):
             on_disk = read_manifest(root)
             self._check_unchanged(root, on_disk)
+            history = on_disk.versions
+            if self._erase is not None:
+
+                def fetch(name: str) -> bytes:
+                    return read_blob(root, name, on_disk)
+
+                history, rewritten = erase_history(history, self._erase, fetch)
+                blobs.update(rewritten)
             checksums = dict(on_disk.checksums)
             for data in blobs.values():
                 name, digest = write_blob(root, data)
                 checksums[name] = digest
-            versions = [*on_disk.versions, record]
+            versions = [*history, record]
             write_manifest(
                 root,
                 Manifest(library_version=__version__, versions=versions, checksums=checksums),
             )
-        self.versions = versions
+            self.versions = versions
+            if self._erase is not None:  # the commit is done: a failure here must not undo it
+                try:
+                    self.gc()
+                except AgentStorageError as err:
+                    warnings.warn(
+                        f"erased, but the old files could not all be removed ({err}); "
+                        "run `personalize gc` to finish",
+                        stacklevel=2,
+                    )
         return record
 
     def save(self, path: str | Path) -> Path:
@@ -304,11 +460,7 @@ class VersionStore:
                     )
             checksums: dict[str, str] = {}
             for record in self.versions:
-                names = [
-                    record.weights, record.stats, *record.memory.values(),
-                    *record.adapters.values(),
-                ]  # fmt: skip
-                for name in names:
+                for name in record.blobs():
                     name_on_disk, digest = write_blob(root, self.fetch(name))
                     checksums[name_on_disk] = digest
             write_manifest(
@@ -318,6 +470,35 @@ class VersionStore:
         self.path = root
         self._pending.clear()
         return root
+
+    @contextmanager
+    def erasing(self, name: str) -> Iterator[None]:
+        """Make the commits inside the ``with`` block also erase ``name`` from every earlier
+        version (:func:`erase_history`), in the same atomic commit: either the whole history
+        is rewritten and the new version added, or nothing changes.
+
+        Raises:
+            UnknownSpeakerError, ConfigError: from :func:`check_erasable`, before the block.
+        """
+        check_erasable(self.versions, name)
+        self._erase = name
+        try:
+            yield
+        finally:
+            self._erase = None
+
+    def gc(self) -> GcReport:
+        """Remove what no version needs: in a directory, temporary files and unreferenced
+        blobs and version files (:func:`~personalize.storage.collect_garbage`, under the lock);
+        in memory, blobs no version refers to."""
+        if self.path is not None:
+            return collect_garbage(self.path)
+        needed = {name for record in self.versions for name in record.blobs()}
+        report = GcReport()
+        for name in [n for n in self._pending if n not in needed]:
+            report.removed.append(f"{BLOBS}/{name}")
+            report.bytes += len(self._pending.pop(name))
+        return report
 
     def _check_unchanged(self, root: Path, on_disk: Manifest) -> None:
         theirs, mine = on_disk.current, self.current

@@ -367,7 +367,10 @@ def test_interrupt_mid_training_changes_nothing(tiny_agent, tiny_corpus, monkeyp
 
 
 def _manifest(path: Path) -> dict:
-    return json.loads((path / "manifest.json").read_text())
+    """The agent's history as one dict (``versions``, ``checksums``), whatever its format."""
+    from personalize.storage import read_manifest
+
+    return read_manifest(path).model_dump(mode="json")
 
 
 def test_garbage_manifest(tiny_agent_dir, tmp_path):
@@ -409,10 +412,10 @@ def test_flipped_bytes_fail_the_checksum(tiny_agent_dir, tmp_path):
 
 def test_unsupported_format_version(tiny_agent_dir, tmp_path):
     path = _copy_dir(tiny_agent_dir, tmp_path)
-    manifest = _manifest(path)
-    manifest["format_version"] = 99
-    (path / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(AgentStorageError, match="format version 99; this library reads version 1"):
+    head = json.loads((path / "manifest.json").read_text())
+    head["format_version"] = 99
+    (path / "manifest.json").write_text(json.dumps(head))
+    with pytest.raises(AgentStorageError, match="format version 99; this library reads versions"):
         Agent.load(path)
 
 

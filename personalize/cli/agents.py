@@ -1,5 +1,5 @@
-"""Agent lifecycle commands: pretrain, add-speaker, speakers, history, forget, rollback, and
-the strategies add-speaker can use.
+"""Agent lifecycle commands: pretrain, add-speaker, speakers, history, forget, rollback, gc,
+and the strategies add-speaker can use.
 
 Commands that change an agent hold its lock from loading to committing (:func:`locked`), so
 concurrent invocations queue up instead of losing an update.
@@ -332,18 +332,50 @@ def list_strategies(
 def forget(
     agent_dir: AgentDir,
     name: Annotated[str, typer.Argument(metavar="NAME", help="The speaker to remove.")],
+    erase: Annotated[
+        bool,
+        typer.Option(
+            "--erase",
+            help="Also rewrite every earlier version without the speaker (record, kept data, "
+            "adapter, style rows) and remove the old files: for consent withdrawn.",
+        ),
+    ] = False,
     wait: Wait = 600.0,
 ) -> None:
     """Remove a speaker: its registry entry, kept data and style row (a new version).
 
-    Earlier versions still hold the speaker until they are deleted; see docs/cli.md.
+    Earlier versions still hold the speaker (a rollback brings it back) unless --erase, which
+    rewrites the whole history without it; see docs/cli.md.
     """
     with locked(agent_dir, wait):
         agent = load_agent(agent_dir)
-        agent.forget_speaker(name)
+        agent.forget_speaker(name, erase=erase)
+    done = f"erased {name!r} from every version" if erase else f"forgot {name!r}"
     out.print(
-        f"forgot {name!r} → version {agent.version}; speakers: "
+        f"{done} → version {agent.version}; speakers: "
         f"{', '.join(agent.registry.names()) or 'none'}",
+        markup=False,
+    )
+
+
+def gc(
+    agent_dir: AgentDir,
+    wait: Wait = 600.0,
+    as_json: Annotated[bool, json_flag("what was removed", panel=None)] = False,
+) -> None:
+    """Remove what no version needs: temporary files of killed commits and unreferenced blobs.
+
+    Never removes anything a version refers to; a corrupt agent is refused, not cleaned.
+    """
+    from personalize.storage import collect_garbage
+
+    with locked(agent_dir, wait, quiet=as_json):
+        report = collect_garbage(agent_dir, timeout=wait)
+    if as_json:
+        print_json(report.to_dict())
+        return
+    out.print(
+        f"removed {report.count} file(s), {human_bytes(report.bytes)} from {agent_dir}",
         markup=False,
     )
 
