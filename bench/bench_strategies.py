@@ -43,7 +43,7 @@ def curve(args) -> None:
 
 
 def cost(args) -> None:
-    import strategies
+    from personalize import strategies
 
     corpus = synthetic.make_corpus(seed=0)
     names = args.strategies.split(",") if args.strategies else sorted(strategies.available())

@@ -75,7 +75,7 @@ def choose_strategy(requested: str | None) -> tuple[str, str]:
     Raises:
         UnknownStrategyError: if ``requested`` is not registered.
     """
-    import strategies
+    from personalize import strategies
 
     if requested is not None:
         strategies.get_strategy(requested)
@@ -260,7 +260,7 @@ def run_demo(
         shutil.rmtree(agent_dir, ignore_errors=True)
         (out / "scores.json").unlink(missing_ok=True)
     name, why = choose_strategy(strategy)
-    import strategies
+    from personalize import strategies
 
     settings = {"seed": seed} if iterations is None else {"seed": seed, "iterations": iterations}
     iterations = strategies.make_strategy(name, **settings).config.iterations

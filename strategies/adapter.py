@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import copy
 
+from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from personalize.strategies.registry import register
 from pydantic import Field
 
 from personalize.model.adapters import DEFAULT_BLOCKS, AdaptedGenerator, SpeakerAdapter
 from personalize.training import MAX_WEIGHT, Iterations, LearningRate, Weight
-from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
-from strategies.registry import register
 
 
 class AdapterConfig(StrategyConfig):

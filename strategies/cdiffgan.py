@@ -32,6 +32,9 @@ Notes on the implementation:
 from __future__ import annotations
 
 import torch
+from personalize.strategies.base import LearningContext, StrategyOutcome
+from personalize.strategies.diffgan import DiffGAN, DiffGANConfig
+from personalize.strategies.registry import register
 
 from personalize.batching import (
     Batch,
@@ -42,9 +45,6 @@ from personalize.batching import (
     pseudo_targets,
 )
 from personalize.training import GanLoop, GeneratorOutput, LoopPlugin, Weight
-from strategies.base import LearningContext, StrategyOutcome
-from strategies.diffgan import DiffGAN, DiffGANConfig
-from strategies.registry import register
 
 
 class CDiffGANConfig(DiffGANConfig):

@@ -26,13 +26,13 @@ works for both presets; the mask and L_diff are computed on the new speaker's ro
 from __future__ import annotations
 
 import torch
+from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from personalize.strategies.registry import register
 from pydantic import Field
 
 from personalize.batching import Batch
 from personalize.model import GestureModel
 from personalize.training import GanLoop, GeneratorOutput, LearningRate, LoopPlugin, Weight
-from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
-from strategies.registry import register
 
 DEFAULT_TRAINABLE = ["decoder", "output", "cluster", "style"]
 

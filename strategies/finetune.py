@@ -6,8 +6,8 @@ L_rec + L_adv + L_mix + λ_id L_id. Nothing of old speakers is kept, so it forge
 
 from __future__ import annotations
 
-from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
-from strategies.registry import register
+from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from personalize.strategies.registry import register
 
 
 class FinetuneConfig(StrategyConfig):

@@ -20,10 +20,11 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from personalize.strategies.registry import register
+
 from personalize.batching import Batch, SpeakerBalancedMix, WindowBank
 from personalize.training import GanLoop
-from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
-from strategies.registry import register
 
 
 class JointConfig(StrategyConfig):

@@ -30,6 +30,8 @@ from dataclasses import replace
 
 import numpy as np
 import torch
+from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from personalize.strategies.registry import register
 from pydantic import Field
 
 from personalize.batching import (
@@ -42,8 +44,6 @@ from personalize.batching import (
 )
 from personalize.model import GestureModel
 from personalize.training import GanLoop
-from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
-from strategies.registry import register
 
 
 class MerganJTRConfig(StrategyConfig):

@@ -19,14 +19,14 @@ samples noise and class labels).
 from __future__ import annotations
 
 import torch
+from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from personalize.strategies.mergan_jtr import random_rows
+from personalize.strategies.registry import register
 from torch.nn import functional as F
 
 from personalize.batching import Batch
 from personalize.model import Generator
 from personalize.training import GanLoop, GeneratorOutput, LoopPlugin, Weight
-from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
-from strategies.mergan_jtr import random_rows
-from strategies.registry import register
 
 
 class MerganRAConfig(StrategyConfig):

@@ -31,6 +31,8 @@ Departures from the definition:
 from __future__ import annotations
 
 import torch
+from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
+from personalize.strategies.registry import register
 from pydantic import Field
 from torch import nn
 
@@ -38,8 +40,6 @@ from personalize.batching import WindowBank
 from personalize.errors import ConfigError
 from personalize.model import GestureModel
 from personalize.training import GanLoop, LoopPlugin, Weight, seeded_rng
-from strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
-from strategies.registry import register
 
 INPUT_ENCODERS = ("encoder.", "text_proj.")
 """Parameter-name prefixes of the generator's input encoders (frozen in both stages)."""

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from importlib.metadata import entry_points
 
+from personalize.strategies.base import Strategy
 from pydantic import ValidationError
 
 from personalize.errors import ConfigError, UnknownStrategyError
 from personalize.training import settings_error
-from strategies.base import Strategy
 
 ENTRY_POINT_GROUP = "personalize.strategies"
 

@@ -35,6 +35,14 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import numpy as np
+from personalize.strategies.base import (
+    LearningContext,
+    SpeakerMemory,
+    Strategy,
+    StrategyConfig,
+    StrategyOutcome,
+)
+from personalize.strategies.registry import register
 from pydantic import Field
 
 from personalize.batching import (
@@ -46,14 +54,6 @@ from personalize.batching import (
 )
 from personalize.data.experience import WINDOW, Windows
 from personalize.training import GanLoop, LoopPlugin
-from strategies.base import (
-    LearningContext,
-    SpeakerMemory,
-    Strategy,
-    StrategyConfig,
-    StrategyOutcome,
-)
-from strategies.registry import register
 
 SEEN = "seen"
 """Memory tensor holding how many windows the speaker ever offered to the buffer."""

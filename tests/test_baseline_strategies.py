@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
+import personalize.strategies.joint as joint_module
+import personalize.strategies.mergan_jtr as jtr_module
 import pytest
 import torch
+from personalize.strategies.mergan_ra import MerganRA, replay_alignment_loss
+from personalize.strategies.minegan import INPUT_ENCODERS, MineGAN
+from personalize.strategies.replay import SEEN, ReplayBuffer, ReplayPlugin
 
-import strategies.joint as joint_module
-import strategies.mergan_jtr as jtr_module
 from personalize import Agent
 from personalize.data.experience import WINDOW, Windows
 from personalize.training import LoopConfig
-from strategies.mergan_ra import MerganRA, replay_alignment_loss
-from strategies.minegan import INPUT_ENCODERS, MineGAN
-from strategies.replay import SEEN, ReplayBuffer, ReplayPlugin
 
 SMALL = dict(iterations=4, batch_size=8)
 

@@ -135,7 +135,7 @@ def test_help_as_subprocess():
 
 
 def test_strategies_lists_registered_ones():
-    import strategies
+    from personalize import strategies
 
     result = invoke("strategies", "--json")
     assert result.exit_code == 0, result.output

@@ -5,9 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
-from strategies.cdiffgan import ccf_loss
-from strategies.diffgan import diff_loss, optimize_shift, shift_mask, trainable_parameters
+from personalize.strategies.cdiffgan import ccf_loss
+from personalize.strategies.diffgan import (
+    diff_loss,
+    optimize_shift,
+    shift_mask,
+    trainable_parameters,
+)
 
 FAST = dict(iterations=16, shift_steps=5)
 
@@ -82,7 +86,7 @@ def test_diffgan_leaves_parameters_outside_the_trainable_set_bit_identical(tiny_
 
 
 def test_cdiffgan_keeps_inputs_only_and_balances_batches(tiny_agent, tiny_corpus, monkeypatch):
-    import strategies.cdiffgan as cd
+    import personalize.strategies.cdiffgan as cd
 
     for i in range(2):
         name, exp = _exp(tiny_corpus, i)
@@ -137,11 +141,11 @@ def test_ccf_loss_is_an_l1():
 
 
 def test_remembered_pseudo_targets_come_from_the_previous_generator(tiny_agent, tiny_corpus):
-    from strategies.cdiffgan import Reminiscences
+    from personalize.strategies.cdiffgan import Reminiscences
 
     name, exp = _exp(tiny_corpus, 0)
     tiny_agent.learn_speaker(name, exp, strategy="cdiffgan", **FAST)
-    from strategies.base import LearningContext
+    from personalize.strategies.base import LearningContext
 
     model = tiny_agent.model
     ctx = LearningContext(
@@ -159,8 +163,9 @@ def test_remembered_pseudo_targets_come_from_the_previous_generator(tiny_agent, 
 
 @pytest.mark.parametrize("mixture", ["soft", "hard"])
 def test_closed_form_shift_matches_autograd_through_the_head(mixture):
+    from personalize.strategies.diffgan import optimize_shift
+
     from personalize.model import GestureModel, preset_config
-    from strategies.diffgan import optimize_shift
 
     torch.manual_seed(0)
     model = GestureModel(preset_config("cpu", mixture=mixture))
@@ -185,9 +190,10 @@ def test_closed_form_shift_matches_autograd_through_the_head(mixture):
 def test_l_diff_uses_the_current_speakers_rows_not_every_row_shown_to_d(tiny_agent, tiny_corpus):
     """On a replay-style batch (old speakers' real rows are adversarial too) L_diff and its mask
     cover only the rows of the speaker being learned."""
+    from personalize.strategies.diffgan import DiffGANConfig, GroundingShift
+
     from personalize.batching import WindowBank, merge_batches
     from personalize.training import GanLoop, LoopConfig
-    from strategies.diffgan import DiffGANConfig, GroundingShift
 
     model, stats = tiny_agent.model, tiny_agent.stats
     centers = model.mode_centers.cpu().numpy()

@@ -7,11 +7,11 @@ import copy
 import numpy as np
 import pytest
 import torch
+from personalize.strategies.base import Strategy
 
 from personalize.batching import WindowBank
 from personalize.errors import ConfigError
 from personalize.training import GanLoop, LoopConfig, LoopPlugin
-from strategies.base import Strategy
 
 FAST = dict(iterations=12, shift_steps=5, batch_size=8)
 

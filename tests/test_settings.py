@@ -14,15 +14,17 @@ import typing
 import pytest
 from typer.testing import CliRunner
 
-import strategies
-from personalize import Agent
+from personalize import Agent, strategies
 from personalize.cli import app
 from personalize.errors import ConfigError
 from personalize.training import MAX_SEED, LoopConfig, pretrain, pretrain_config
 
 BUILTINS = sorted(
-    name for name, cls in strategies.available().items() if cls.__module__.startswith("strategies.")
+    name
+    for name, cls in strategies.available().items()
+    if cls.__module__.startswith("personalize.strategies.")
 )
+assert len(BUILTINS) == 9, BUILTINS  # a renamed package must not empty the parametrization
 NAN, INF = math.nan, math.inf
 
 BAD_SHARED = [

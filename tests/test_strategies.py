@@ -14,14 +14,14 @@ import math
 import numpy as np
 import pytest
 import torch
+from personalize.strategies.base import Strategy, StrategyConfig
 
-import strategies
+from personalize import strategies
 from personalize.batching import WindowBank
 from personalize.errors import ConfigError
 from personalize.training import HOOKS, GanLoop, LoopConfig, LoopPlugin
-from strategies.base import Strategy, StrategyConfig
 
-BUILTIN_MODULES = ("strategies.", "personalize.strategies.")
+BUILTIN_MODULES = ("personalize.strategies.",)
 BUILTINS = sorted(
     name
     for name, cls in strategies.available().items()

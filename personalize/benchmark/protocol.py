@@ -418,7 +418,7 @@ def run_benchmark(
         ConfigError: if ``out`` holds a run with a different configuration, or a strategy is
             unknown.
     """
-    import strategies
+    from personalize import strategies
 
     config = config or BenchmarkConfig()
     for name in config.strategies:

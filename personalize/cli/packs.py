@@ -76,8 +76,7 @@ def add_speakers(
     processes; the packs are merged under the agent's lock as one new version. A failure in any
     speaker leaves the agent unchanged.
     """
-    import strategies
-    from personalize import parallel
+    from personalize import parallel, strategies
     from personalize.data.speaker_dir import list_speakers
     from personalize.storage import read_manifest
 
