@@ -99,7 +99,7 @@ def source_inputs_memory(experience: Experience, row: int, minutes: float, seed:
     windows (never poses) of a seeded ``minutes`` subset, as ``cdiffgan`` keeps of a speaker.
 
     A speaker with less than ``minutes`` of whole 64-frame windows keeps all of them."""
-    from strategies.base import SpeakerMemory
+    from personalize.memory import SpeakerMemory
 
     try:
         experience = experience.subset(minutes=minutes, seed=seed)
@@ -429,8 +429,8 @@ class Agent(SpeakerPacksMixin):
             DivergenceError: when training stops being finite (a loss, a gradient or a
                 weight is NaN or infinite); nothing is committed.
         """
-        import strategies
-        from strategies.base import LearningContext
+        from personalize import strategies
+        from personalize.strategies.base import LearningContext
 
         # Settings first (every bound, ConfigError naming the setting), before anything of the
         # experience or the model is touched.

@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 import soundfile as sf
 import torch
+from personalize.strategies.base import LearningContext, StrategyOutcome
+from personalize.strategies.finetune import Finetune
+from personalize.strategies.registry import register
 
 from personalize import Agent
 from personalize.data.audio import SAMPLE_RATE, audio_features
@@ -24,9 +27,6 @@ from personalize.errors import (
     UnknownSpeakerError,
 )
 from personalize.training import LoopPlugin
-from strategies.base import LearningContext, StrategyOutcome
-from strategies.finetune import Finetune
-from strategies.registry import register
 
 QUICK = dict(strategy="finetune", iterations=4, batch_size=8)
 SCORE_KEYS = {

@@ -224,7 +224,7 @@ def add_speaker(
     agent waits, then adds its speaker to the new version. A failure or kill leaves the agent
     as it was.
     """
-    import strategies
+    from personalize import strategies
     from personalize.registry import validate_speaker_name
 
     config: dict[str, Any] = parse_settings(settings)
@@ -312,7 +312,7 @@ def list_strategies(
     as_json: Annotated[bool, json_flag("the list", panel=None)] = False,
 ) -> None:
     """List the registered learning strategies and what each keeps of old speakers."""
-    import strategies as registry
+    from personalize import strategies as registry
 
     rows = [
         {"name": name, "keeps": cls.keeps, "summary": cls.summary or (cls.__doc__ or "").strip()}
