@@ -399,6 +399,7 @@ class Agent(SpeakerPacksMixin):
         progress: bool | str = False,
         license: str = "",
         plugins: Sequence[LoopPlugin] = (),
+        data_quality: Sequence[dict[str, Any]] = (),
         **config,
     ) -> LearningReport:
         """Learn a new speaker from an experience, transactionally.
@@ -417,6 +418,8 @@ class Agent(SpeakerPacksMixin):
             progress: show a progress bar.
             license: license/consent note for the speaker's data.
             plugins: loop plugins run with the strategy's training loops (e.g. logging).
+            data_quality: quality reports of extracted data (one dict per source file, e.g.
+                :class:`~personalize.data.video.VideoQuality` dumps), kept in the registry.
             **config: the strategy's settings (e.g. ``iterations=300``), each bounded
                 (docs/strategies.md) and checked before anything else.
 
@@ -442,6 +445,8 @@ class Agent(SpeakerPacksMixin):
             raise ConfigError(
                 f"speaker {name!r} already exists; pass replace=True (--replace) to learn again"
             )
+        if name not in self.registry:
+            self.registry.check_new_name(name)  # a look-alike of a known name, before training
         if not isinstance(experience, Experience):
             raise DataError(f"experience must be an Experience, got {type(experience).__name__}")
         text_dim = self.model.config.text_dim
@@ -518,6 +523,7 @@ class Agent(SpeakerPacksMixin):
                     adapter_bytes=adapter.nbytes if adapter is not None else 0,
                     data_source=experience.source,
                     license=license,
+                    data_quality=[dict(q) for q in data_quality],
                 ),
                 replace=replace,
             )

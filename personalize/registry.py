@@ -75,6 +75,10 @@ class SpeakerRecord(BaseModel):
     data_source: str = ""
     license: str = ""
     """Free-text license / consent note for the speaker's data."""
+    data_quality: list[dict[str, Any]] = Field(default_factory=list, max_length=1000)
+    """Quality reports of the data, one per source file, where the data was extracted (e.g.
+    ``personalize add-speaker --video``: frames with a body and with each hand, the longest
+    gap, the mean confidence); empty for data that came as poses."""
 
     @field_validator("name")
     @classmethod

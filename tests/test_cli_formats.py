@@ -85,3 +85,38 @@ def test_bad_format_options_fail_before_loading_the_agent(tmp_path, speech, args
     ])  # fmt: skip
     assert result.exit_code == 1
     assert needle in result.output
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [([], "either --data or --video"),
+     (["--data", "x", "--video", "v.mp4"], "either --data or --video"),
+     (["--video", "missing.mp4"], "does not exist")],
+)  # fmt: skip
+def test_add_speaker_takes_data_or_videos(agent_dir, tmp_path, extra, needle):
+    before = (agent_dir / "manifest.json").read_bytes()
+    result = runner.invoke(app, ["add-speaker", str(agent_dir), "maria", *extra])
+    assert result.exit_code == 1 and needle in result.output
+    assert (agent_dir / "manifest.json").read_bytes() == before
+
+
+def test_learn_speaker_keeps_the_quality_reports_in_the_registry(tiny_agent, tiny_corpus):
+    target = tiny_corpus.targets[0]
+    report = {"frames": 120, "frames_with_body": 118, "longest_gap_s": 0.2}
+    tiny_agent.learn_speaker(
+        target.name, target.train.subset(minutes=1), strategy="adapter", iterations=2,
+        holdout=0, data_quality=[report],
+    )  # fmt: skip
+    assert tiny_agent.registry.get(target.name).data_quality == [report]
+
+
+def test_a_look_alike_name_is_refused_before_training(tiny_agent, tiny_corpus):
+    from personalize.errors import ConfigError
+
+    known = tiny_agent.registry.names()[0]
+    target = tiny_corpus.targets[0]
+    with pytest.raises(ConfigError, match=known):
+        tiny_agent.learn_speaker(
+            known.upper(), target.train.subset(minutes=1), strategy="adapter", iterations=2
+        )
+    assert known.upper() not in tiny_agent.registry.names()

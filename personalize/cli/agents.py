@@ -36,7 +36,7 @@ from personalize.cli.output import (
     scores_table,
     spinner,
 )
-from personalize.errors import ConfigError
+from personalize.errors import ConfigError, DataError
 
 
 def pretrain(
@@ -173,13 +173,21 @@ def add_speaker(
     agent_dir: AgentDir,
     name: Annotated[str, typer.Argument(metavar="NAME", help="The new speaker's name.")],
     data: Annotated[
-        Path,
+        Path | None,
         typer.Option(
             help="A folder of clip pairs, a speaker folder with train/, a data folder "
             "holding NAME/train, or a PATS root.",
             rich_help_panel=DATA,
         ),
-    ],
+    ] = None,
+    video: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="Instead of --data: a video of the speaker talking (repeatable); poses and "
+            "speech are extracted (MediaPipe, the video extra) and a quality report printed.",
+            rich_help_panel=DATA,
+        ),
+    ] = None,
     strategy: Annotated[
         str,
         typer.Option(
@@ -234,6 +242,11 @@ def add_speaker(
     strategies.make_strategy(strategy, **config)  # settings first: before any data is read
     check_minutes(minutes)
     validate_speaker_name(name)
+    if (data is None) == (not video):
+        raise ConfigError("give the speaker's data with either --data or --video (not both)")
+    for file in video or ():
+        if not file.is_file():
+            raise DataError(f"video {str(file)!r} does not exist or is not a file")
     with locked(agent_dir, wait, quiet=as_json):
         agent = load_agent(agent_dir)
         if name in agent.registry and not replace:  # before loading the data
@@ -241,8 +254,17 @@ def add_speaker(
                 f"speaker {name!r} already exists in {str(agent_dir)!r}; pass --replace to "
                 "learn it again"
             )
-        with spinner("loading data", not as_json):
-            exp = take_minutes(load_data(data, name, "train"), minutes, seed)
+        if name not in agent.registry:
+            agent.registry.check_new_name(name)
+        quality: list[dict[str, Any]] = []
+        if video:
+            from personalize.cli.video import video_experience
+
+            exp, quality = video_experience(video, name, quiet=as_json)
+            exp = take_minutes(exp, minutes, seed)
+        else:
+            with spinner("loading data", not as_json):
+                exp = take_minutes(load_data(data, name, "train"), minutes, seed)
         if not as_json:
             err.print(
                 f"learning {name!r} from {exp.duration:.0f} s with {strategy} "
@@ -256,6 +278,7 @@ def add_speaker(
             replace=replace,
             license=license,
             progress=progress_label(f"learning {name} ({strategy})", not as_json),
+            data_quality=quality,
             **config,
         )
     if as_json:
