@@ -216,3 +216,68 @@ def test_check_finite_on_scalars_and_empty_arrays(value):
     else:
         with pytest.raises(PersonalizeError, match="NaN/inf"):
             check_finite(value)
+
+
+# ------------------------------------------------------------ audio, speaker folders, storage
+
+waveforms = st.one_of(
+    hnp.arrays(np.float64, st.integers(0, 4000), elements=any_float),
+    hnp.arrays(np.float32, st.tuples(st.integers(0, 3000), st.integers(1, 3)),
+               elements=st.floats(-1, 1, width=32)),
+    hnp.arrays(np.int16, st.integers(0, 3000)),
+)  # fmt: skip
+sample_rates = st.one_of(st.none(), st.integers(-10, 200_000), st.floats(), st.booleans())
+
+
+@BOUNDED
+@given(waveforms, sample_rates)
+def test_audio_features_are_total(wave, rate):
+    from personalize.data.audio import audio_features
+
+    out = total(lambda: audio_features(wave, rate))
+    if out is not None:
+        assert out.ndim == 2 and out.shape[1] == 64 and np.isfinite(out).all()
+
+
+@BOUNDED
+@given(
+    st.lists(st.tuples(st.sampled_from(["a", "b"]), st.sampled_from([".wav", ".npz", ".npy"]),
+                       st.binary(max_size=200)), max_size=4)
+)  # fmt: skip
+def test_speaker_folder_of_any_bytes_is_loaded_or_refused(tmp_path_factory, files):
+    from personalize.data.speaker_dir import load_speaker_dir
+
+    folder = tmp_path_factory.mktemp("speaker")
+    for stem, suffix, data in files:
+        (folder / f"{stem}{suffix}").write_bytes(data)
+    total(lambda: load_speaker_dir(folder, speaker="s"))
+
+
+def _agent_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("agent")
+    (root / "blobs").mkdir()
+    return root
+
+
+@BOUNDED
+@given(st.one_of(st.binary(max_size=300), json_values.map(lambda v: json.dumps(v).encode())))
+def test_manifest_of_any_bytes_is_read_or_refused(tmp_path_factory, data):
+    from personalize.storage import read_manifest
+
+    root = _agent_dir(tmp_path_factory)
+    (root / "manifest.json").write_bytes(data)
+    total(lambda: read_manifest(root))
+
+
+@BOUNDED
+@given(json_values)
+def test_registry_from_any_json_is_valid_or_refused(doc):
+    from pydantic import ValidationError
+
+    from personalize.registry import Registry
+
+    try:
+        registry = Registry.model_validate_json(json.dumps(doc))
+    except (ValidationError, PersonalizeError):
+        return
+    assert len(set(registry.names())) == len(registry.names())
