@@ -178,6 +178,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     settings = {"seed": args.seed}
     if args.iterations is not None:
         settings["iterations"] = args.iterations
+    from personalize import strategies
+
+    strategies.make_strategy("adapter", **settings)  # every rank: settings before any data
     jobs = plan_jobs(args.agent_dir, args.data, args.packs, minutes=args.minutes, **settings)
     if args.merge:
         check_new_speakers(args.agent_dir, [job.speaker for job in jobs])
