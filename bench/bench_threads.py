@@ -4,7 +4,10 @@ Runs the same learning work (``--steps`` G+D steps of the shared GAN loop on the
 preset, batch 32 x 64 frames, after 2 warm-up steps) in a fresh process for every setting:
 
 - ``1`` and ``2``: an explicit ``torch.set_num_threads``;
-- ``default``: :func:`personalize.threads.configure_threads` (affinity and the run queue);
+- ``default``: personalize imported before torch (as the CLI does: passive OpenMP workers),
+  then :func:`personalize.threads.configure_threads`;
+- ``heuristic``: torch imported first (spinning workers), then ``configure_threads``, which
+  then leaves the cores the run queue shows busy alone;
 - ``torch``: torch's own default (one thread per core, spinning OpenMP workers);
 - ``2p``: two threads with ``OMP_WAIT_POLICY=PASSIVE`` (workers sleep instead of spinning);
 
@@ -29,9 +32,11 @@ import time
 WORKER = r"""
 import json, statistics, sys, time
 setting, steps = sys.argv[1], int(sys.argv[2])
+if setting == "default":
+    import personalize  # first, as the CLI does: OpenMP's passive wait policy
 import torch
 from personalize.threads import configure_threads
-if setting == "default":
+if setting in ("default", "heuristic"):
     threads = configure_threads()
 elif setting != "torch":
     threads = configure_threads(int(setting.rstrip("p")))
@@ -70,7 +75,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=8)
     parser.add_argument("--busy", type=int, default=2)
-    parser.add_argument("--settings", default="1,2,2p,default,torch")
+    parser.add_argument("--settings", default="1,2,2p,default,heuristic,torch")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     settings = args.settings.split(",")

@@ -13,7 +13,20 @@ their data each, one after another, without forgetting the earlier ones.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from typing import TYPE_CHECKING, Any
+
+# OpenMP workers that sleep instead of spinning while they wait: on a machine with other work
+# a spinning pool is many times slower (bench/bench_threads.py, docs/performance.md). It only
+# takes effect if set before torch loads OpenMP, so it is set here, on importing personalize,
+# unless the user chose a policy or torch is already loaded (then personalize.threads falls
+# back to leaving busy cores alone).
+if "torch" not in sys.modules:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+_OMP_PASSIVE = os.environ.get("OMP_WAIT_POLICY", "").strip().upper() == "PASSIVE" and (
+    "torch" not in sys.modules
+)
 
 __version__ = "0.1.0"
 

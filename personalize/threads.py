@@ -3,10 +3,14 @@
 Torch's default is one thread per core, and its OpenMP workers spin while they wait. That is
 the fastest setting on an idle machine and the slowest on a busy one: on two cores with two
 other busy processes, two spinning threads wait on each other through every time slice the
-other processes take. :func:`default_threads` therefore looks at the cores this process may
-run on (its CPU affinity) and at how many other tasks are runnable right now, and leaves the
-busy cores alone. ``bench/bench_threads.py`` measures the settings idle and under load
-(numbers in docs/performance.md).
+other processes take (10x slower than the best setting, measured by
+``bench/bench_threads.py``; numbers in docs/performance.md). Two things avoid it:
+
+- importing :mod:`personalize` before torch sets ``OMP_WAIT_POLICY=PASSIVE`` (unless the user
+  set a policy), so waiting workers sleep; then every available core is used
+  (the best setting idle and beside two busy processes);
+- where torch was loaded first (so the workers spin), :func:`default_threads` leaves the cores
+  that the run queue shows busy alone.
 
 An explicit count (``--threads``, ``OMP_NUM_THREADS``, or :func:`configure_threads` with a
 number) always wins over the heuristic.
@@ -17,7 +21,13 @@ from __future__ import annotations
 import os
 import time
 
-__all__ = ["available_cores", "busy_cores", "configure_threads", "default_threads"]
+__all__ = [
+    "available_cores",
+    "busy_cores",
+    "configure_threads",
+    "default_threads",
+    "passive_workers",
+]
 
 
 def available_cores() -> int:
@@ -63,15 +73,27 @@ def busy_cores(samples: int = 5, interval: float = 0.02) -> float:
         return 0.0
 
 
-def default_threads() -> int:
-    """Threads for torch's intra-op pool: the available cores minus the busy ones, at least 1.
+def passive_workers() -> bool:
+    """Whether torch's OpenMP workers sleep while waiting (the policy was passive when torch
+    loaded, as :mod:`personalize` arranges when it is imported first)."""
+    import personalize
 
-    ``OMP_NUM_THREADS``, when set to a positive integer, is returned as it is.
+    return bool(getattr(personalize, "_OMP_PASSIVE", False))
+
+
+def default_threads() -> int:
+    """Threads for torch's intra-op pool.
+
+    ``OMP_NUM_THREADS``, when set to a positive integer, is returned as it is. With passive
+    OpenMP workers (:func:`passive_workers`), every available core; with spinning ones, the
+    available cores minus those other processes keep busy, at least 1.
     """
     env = os.environ.get("OMP_NUM_THREADS", "").strip()
     if env.isdigit() and int(env) > 0:
         return int(env)
     cores = available_cores()
+    if passive_workers():
+        return cores
     free = cores - busy_cores()
     return int(max(1, min(cores, round(free))))
 
