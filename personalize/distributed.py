@@ -21,80 +21,50 @@ The same command without ``torchrun`` runs one process.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Annotated, Any
 
+import typer
+
+from personalize.cli.options import DATA, OUTPUT, TRAINING, parse_settings, seed_option
+from personalize.cli.standalone import run_standalone, standalone_app
 from personalize.data.experience import Experience
-from personalize.errors import ConfigError, PersonalizeError
 
 RESULT_NAME = "result.json"
+PROG = "python -m personalize.distributed"
+
+app = standalone_app("Pretrain a source gesture model, distributed when launched by torchrun.")
 
 
-def _parse_override(text: str) -> tuple[str, object]:
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise ConfigError(f"--set expects KEY=VALUE (a ModelConfig field), got {text!r}")
-    try:
-        parsed = json.loads(value)
-    except json.JSONDecodeError:
-        parsed = value
-    return key, parsed
+def load_data(
+    data: str | Path | None = None,
+    *,
+    validation: str | Path | None = None,
+    speaker: str | None = None,
+    synthetic_seed: int = 0,
+    source_minutes: float = 20.0,
+) -> tuple[Experience, Experience | None]:
+    """The training experience and the validation one: a speaker folder, else synthetic data.
 
-
-def build_parser() -> argparse.ArgumentParser:
-    """The command-line arguments of :func:`main`."""
-    parser = argparse.ArgumentParser(
-        prog="python -m personalize.distributed",
-        description="Pretrain a source gesture model, distributed when launched by torchrun.",
-    )
-    parser.add_argument("--out", required=True, help="folder for config.json, model and stats")
-    data = parser.add_mutually_exclusive_group()
-    data.add_argument("--data", help="a speaker folder of clip pairs (e.g. data/noah/train)")
-    data.add_argument(
-        "--synthetic-seed", type=int, default=0,
-        help="seed of the synthetic source speaker used when --data is not given (default 0)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--source-minutes", type=float, default=20.0,
-        help="minutes of synthetic source training data (default 20, the corpus default)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--validation",
-        help="held-out speaker folder scored at the end (with --data; synthetic data is "
-        "scored on its own test clips)",
-    )
-    parser.add_argument("--speaker", help="speaker name (default: from the folder)")
-    parser.add_argument("--preset", default="cpu", help="model preset: cpu or paper")
-    parser.add_argument("--iterations", type=int, default=None, help="default: the preset's")
-    parser.add_argument("--batch-size", type=int, default=32, help="global batch (default 32)")
-    parser.add_argument("--lr", type=float, default=5e-4, help="Adam learning rate")
-    parser.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
-    parser.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-        help="override a ModelConfig field (JSON value), e.g. --set hidden=64; repeatable",
-    )  # fmt: skip
-    parser.add_argument("--device", default=None, help="default: CUDA when present, else CPU")
-    return parser
-
-
-def load_data(args: argparse.Namespace) -> tuple[Experience, Experience | None]:
-    """The training experience (and validation) named by the arguments."""
-    if args.data:
+    Synthetic data is the corpus's source speaker for ``synthetic_seed`` with
+    ``source_minutes`` of training clips, validated on its own test clips.
+    """
+    if data:
         from personalize.data import load_speaker_dir
 
-        train = load_speaker_dir(args.data, speaker=args.speaker)
-        val = load_speaker_dir(args.validation, speaker=train.speaker) if args.validation else None
+        train = load_speaker_dir(data, speaker=speaker)
+        val = load_speaker_dir(validation, speaker=train.speaker) if validation else None
         return train, val
     from personalize import synthetic
 
-    style = synthetic.speaker_styles(args.synthetic_seed, num_targets=1)[0]
-    test_minutes = min(2.5, max(0.5, args.source_minutes / 4))
+    style = synthetic.speaker_styles(synthetic_seed, num_targets=1)[0]
+    test_minutes = min(2.5, max(0.5, source_minutes / 4))
     source = synthetic.synthesize_speaker(
-        style, seed=args.synthetic_seed, index=0, train_minutes=args.source_minutes,
-        test_minutes=test_minutes, clip_seconds=min(30.0, args.source_minutes * 60),
+        style, seed=synthetic_seed, index=0, train_minutes=source_minutes,
+        test_minutes=test_minutes, clip_seconds=min(30.0, source_minutes * 60),
     )  # fmt: skip
     return source.train, source.test
 
@@ -115,31 +85,52 @@ def _init_process_group(device: str | None) -> None:
     torch_dist.init_process_group(backend="nccl" if use_cuda else "gloo")
 
 
-def run(args: argparse.Namespace):
-    """Pretrain as the arguments say; rank 0 saves. Returns the :class:`PretrainResult`."""
+def run(
+    out: str | Path,
+    *,
+    data: str | Path | None = None,
+    synthetic_seed: int = 0,
+    source_minutes: float = 20.0,
+    validation: str | Path | None = None,
+    speaker: str | None = None,
+    preset: str = "cpu",
+    iterations: int | None = None,
+    batch_size: int = 32,
+    lr: float = 5e-4,
+    seed: int = 0,
+    overrides: dict[str, Any] | None = None,
+    device: str | None = None,
+):
+    """Pretrain (distributed under torchrun); rank 0 saves to ``out``.
+
+    ``overrides`` are :class:`~personalize.model.ModelConfig` fields. Returns the
+    :class:`~personalize.training.PretrainResult`.
+    """
     import torch.distributed as torch_dist
 
     from personalize.training import Distributed, pretrain
 
-    overrides = dict(_parse_override(item) for item in args.overrides)
-    _init_process_group(args.device)
+    _init_process_group(device)
     dist = Distributed.from_env()
     try:
-        train, validation = load_data(args)
+        train, val = load_data(
+            data, validation=validation, speaker=speaker, synthetic_seed=synthetic_seed,
+            source_minutes=source_minutes,
+        )  # fmt: skip
         result = pretrain(
-            train, preset=args.preset, iterations=args.iterations, batch_size=args.batch_size,
-            lr=args.lr, seed=args.seed, validation=validation, device=args.device,
-            progress=sys.stderr.isatty(), dist=dist, **overrides,
+            train, preset=preset, iterations=iterations, batch_size=batch_size, lr=lr,
+            seed=seed, validation=val, device=device, progress=sys.stderr.isatty(), dist=dist,
+            **(overrides or {}),
         )  # fmt: skip
         if dist.rank == 0:
-            out = Path(args.out)
+            out = Path(out)
             result.model.save_pretrained(out, stats=result.stats)
             summary = {
                 "world_size": dist.world_size,
                 "speakers": result.speakers,
                 "iterations": result.iterations,
-                "batch_size": args.batch_size,
-                "seed": args.seed,
+                "batch_size": batch_size,
+                "seed": seed,
                 "seconds": result.seconds,
                 "validation": result.validation,
                 "baseline": result.baseline,
@@ -155,15 +146,84 @@ def run(args: argparse.Namespace):
             torch_dist.destroy_process_group()
 
 
+@app.callback(invoke_without_command=True)
+def pretrain_command(
+    out: Annotated[
+        Path,
+        typer.Option(
+            help="Folder for config.json, the model and its stats.", rich_help_panel=OUTPUT
+        ),
+    ],
+    data: Annotated[
+        Path | None,
+        typer.Option(
+            help="A speaker folder of clip pairs (e.g. data/noah/train).", rich_help_panel=DATA
+        ),
+    ] = None,
+    synthetic_seed: Annotated[
+        int | None,
+        typer.Option(
+            help="Seed of the synthetic source speaker used when --data is not given (default 0).",
+            show_default=False,
+            rich_help_panel=DATA,
+        ),
+    ] = None,
+    source_minutes: Annotated[
+        float,
+        typer.Option(
+            help="Minutes of synthetic source training data (the corpus default).",
+            rich_help_panel=DATA,
+        ),
+    ] = 20.0,
+    validation: Annotated[
+        Path | None,
+        typer.Option(
+            help="Held-out speaker folder scored at the end (with --data; synthetic "
+            "data is scored on its own test clips).",
+            rich_help_panel=DATA,
+        ),
+    ] = None,
+    speaker: Annotated[
+        str | None,
+        typer.Option(help="Speaker name (default: from the folder).", rich_help_panel=DATA),
+    ] = None,
+    preset: Annotated[
+        str, typer.Option(help="Model preset: cpu or paper.", rich_help_panel=TRAINING)
+    ] = "cpu",
+    iterations: Annotated[
+        int | None,
+        typer.Option(help="Training iterations (default: the preset's).", rich_help_panel=TRAINING),
+    ] = None,
+    batch_size: Annotated[
+        int, typer.Option(help="The global batch, over all ranks.", rich_help_panel=TRAINING)
+    ] = 32,
+    lr: Annotated[float, typer.Option(help="Adam learning rate.", rich_help_panel=TRAINING)] = 5e-4,
+    seed: Annotated[int, seed_option("Training seed.")] = 0,
+    overrides: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            rich_help_panel=TRAINING,
+            help="Override a ModelConfig field (JSON value), e.g. --set hidden=64; repeatable.",
+        ),
+    ] = None,
+    device: Annotated[
+        str | None, typer.Option(help="Default: CUDA when present, else CPU.")
+    ] = None,
+) -> None:
+    """Pretrain a source gesture model, distributed when launched by torchrun."""
+    if data is not None and synthetic_seed is not None:
+        raise typer.BadParameter("not allowed with --data", param_hint="--synthetic-seed")
+    run(out, data=data, synthetic_seed=synthetic_seed or 0, source_minutes=source_minutes,
+        validation=validation, speaker=speaker, preset=preset, iterations=iterations,
+        batch_size=batch_size, lr=lr, seed=seed, overrides=parse_settings(overrides),
+        device=device)  # fmt: skip
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point: ``python -m personalize.distributed`` (under ``torchrun`` or alone)."""
-    args = build_parser().parse_args(argv)
-    try:
-        run(args)
-    except PersonalizeError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    return 0
+    """``python -m personalize.distributed`` (under ``torchrun`` or alone): the exit code."""
+    return run_standalone(app, argv, PROG)
 
 
 if __name__ == "__main__":

@@ -309,6 +309,8 @@ __all__ = [
 
 
 if __name__ == "__main__":  # `python -m personalize.packs` (and torchrun) as before
+    import sys
+
     from personalize.parallel import main
 
-    main()
+    sys.exit(main())

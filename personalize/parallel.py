@@ -22,8 +22,7 @@ merged by rank 0 once every rank is done::
 
 from __future__ import annotations
 
-import argparse
-import os
+import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -158,48 +157,18 @@ def add_speakers(
             return agent.import_speakers(packs)
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """``torchrun … -m personalize.parallel``: each rank learns its share of the speakers."""
-    import torch.distributed as dist
+def main(argv: Sequence[str] | None = None) -> int:
+    """``torchrun … -m personalize.parallel``: each rank learns its share of the speakers.
 
-    parser = argparse.ArgumentParser(description="Learn adapter speaker packs, one group a rank.")
-    parser.add_argument("agent_dir")
-    parser.add_argument("--data", required=True)
-    parser.add_argument("--packs", required=True, help="shared folder for the packs")
-    parser.add_argument("--iterations", type=int, default=None)
-    parser.add_argument("--minutes", type=float, default=None)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--merge", action="store_true", help="rank 0 merges the packs at the end")
-    args = parser.parse_args(argv)
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("gloo")
-    settings = {"seed": args.seed}
-    if args.iterations is not None:
-        settings["iterations"] = args.iterations
-    from personalize import strategies
+    Returns the exit code (errors are one ``error:`` line and exit 1, as in ``personalize``).
+    The command line is :mod:`personalize.cli.ranks`, imported here so that this module, which
+    spawned workers and ``add-speakers`` import, does not load the CLI.
+    """
+    from personalize.cli.ranks import PROG, app
+    from personalize.cli.standalone import run_standalone
 
-    strategies.make_strategy("adapter", **settings)  # every rank: settings before any data
-    jobs = plan_jobs(args.agent_dir, args.data, args.packs, minutes=args.minutes, **settings)
-    if args.merge:
-        check_new_speakers(args.agent_dir, [job.speaker for job in jobs])
-    mine = jobs[rank::world]
-    for job in mine:
-        learn_pack(job)
-        print(f"rank {rank}: wrote {job.pack}", flush=True)
-    if world > 1:
-        dist.barrier()
-    if args.merge and rank == 0:
-        from personalize.agent import Agent
-        from personalize.storage import agent_lock
-
-        with agent_lock(Path(args.agent_dir)):
-            records = Agent.load(args.agent_dir).import_speakers([j.pack for j in jobs])
-        print(f"merged {len(records)} speakers: {', '.join(r.name for r in records)}")
-    if world > 1:
-        dist.destroy_process_group()
+    return run_standalone(app, argv, PROG)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -32,7 +32,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from personalize.distributed import RESULT_NAME, build_parser, main, run
+from personalize.distributed import RESULT_NAME, main
 from personalize.model import GestureModel
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -149,7 +149,7 @@ def test_every_distributed_step_is_the_one_process_step(step_records):
 
 
 def _single(out: Path, *extra: str) -> Path:
-    run(build_parser().parse_args([*DATA, *extra, "--out", str(out)]))
+    assert main([*DATA, *extra, "--out", str(out)]) == 0
     return out
 
 
@@ -194,6 +194,20 @@ def test_saved_model_loads(ddp_model: Path):
 
 def test_bad_arguments_are_one_clear_error(tmp_path: Path, capsys):
     assert main(["--out", str(tmp_path / "x"), "--set", "hidden"]) == 1
-    assert "KEY=VALUE" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "KEY=VALUE" in err and err.count("\n") == 1
     assert main(["--out", str(tmp_path / "x"), *DATA, "--preset", "gpu-huge"]) == 1
-    assert "unknown preset" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "unknown preset" in err and err.count("\n") == 1
+    assert not (tmp_path / "x").exists()
+
+
+def test_usage_errors_and_help_are_the_cli_s(tmp_path: Path, capsys):
+    # Usage errors exit 2 before anything runs, as argparse's did; --help exits 0.
+    assert main([*DATA]) == 2
+    assert "--out" in capsys.readouterr().err
+    both = ["--out", str(tmp_path / "x"), "--data", str(tmp_path), "--synthetic-seed", "1"]
+    assert main(both) == 2
+    assert "not allowed with --data" in capsys.readouterr().err
+    assert main(["--help"]) == 0
+    assert "KEY=VALUE" in capsys.readouterr().out

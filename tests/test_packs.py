@@ -57,7 +57,7 @@ def test_two_workers_give_the_sequential_registry(tiny_agent_dir, data_dir, sequ
 
 
 def test_known_speakers_are_refused_before_any_training(
-    tiny_agent_dir, data_dir, tmp_path, monkeypatch
+    tiny_agent_dir, data_dir, tmp_path, monkeypatch, capsys
 ):
     path = tmp_path / "agent"
     shutil.copytree(tiny_agent_dir, path)
@@ -72,9 +72,11 @@ def test_known_speakers_are_refused_before_any_training(
     monkeypatch.setattr(parallel, "learn_pack", no_training)
     with pytest.raises(ConfigError, match="already knows maher; nothing was learned"):
         add_speakers(path, data_dir, workers=1, **SETTINGS)
-    with pytest.raises(ConfigError, match="already knows maher"):
-        parallel.main([str(path), "--data", str(data_dir), "--packs", str(tmp_path / "p"),
-                       "--merge"])  # fmt: skip
+    capsys.readouterr()
+    code = parallel.main([str(path), "--data", str(data_dir), "--packs", str(tmp_path / "p"),
+                          "--merge"])  # fmt: skip
+    assert code == 1  # one line, as in `personalize`: no traceback
+    assert capsys.readouterr().err == "error: the agent already knows maher; nothing was learned\n"
     after = Agent.load(path, device="cpu")
     assert after.version == before and [s.name for s in after.speakers][-1] == "maher"
 
