@@ -69,7 +69,7 @@ def checked(step, kind):
     return run
 
 
-def clip(self, params, opt):
+def clip(self, params, opt, *rest):  # rest: the step's name ("D" or "G")
     params = list(params)
     grads = [torch.zeros_like(p) if p.grad is None else p.grad.detach().clone() for p in params]
     if self._capture:
@@ -78,7 +78,7 @@ def clip(self, params, opt):
     flat_e = torch.cat([g.flatten() for g in self._expected]).double()
     flat_d = torch.cat([g.flatten() for g in grads]).double()
     rel = float((flat_e - flat_d).norm() / flat_e.norm().clamp_min(1e-30))
-    out = orig_clip(self, params, opt)
+    out = orig_clip(self, params, opt, *rest)
     digest = float(sum(p.detach().double().sum() for p in self.model.parameters()))
     records.append({"iteration": self.iteration, "kind": self._kind, "rel": rel,
                     "digest": digest, "rank": self.dist.rank})
