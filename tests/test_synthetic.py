@@ -22,14 +22,18 @@ TINY = dict(source_minutes=0.5, target_minutes=0.5, test_minutes=0.5, num_target
 # they prove the split kept the data bit-identical). A change that alters them alters the data:
 # bump GENERATOR_VERSION and update them in the same commit.
 PINNED_GENERATOR_VERSION = 2
-SMALL_SHA256 = "f30cd20df4ecd07c05506792dafef7d599dbb7565ce4d987e6cf62ed7316f710"
-TINY_SEED1_SHA256 = "2cdb67ecb8d00f65f14c633940be8e5edeac5f2ec6116a3e731236d1287fccd1"
+SMALL_SHA256 = "2768869696785203a243752d02bd26d2fb8118aa6810883258e748626998d32f"
+SMALL_FEATURES = (-46373719.6624, 317135670.193)  # (sum, sum of squares), rel. tolerance
+TINY_SEED1_SHA256 = "644803da22be7392aadf57c8b760f51f4fa86673e75bd48582741e85e5f6f037"
 SMALL_SOURCE_TEST_WAVES_SHA256 = "95c162d825ebbf6483021cba94a0805dae1e524113480b2db5379a516c4c2532"
 STYLES_SEED3_SHA256 = "84c11010179fd222921570c7cd7d29301617c77a8241196cf4be2e2ccb9d5fd1"
-SPEAKER_6_CLIP_SHA256 = "31f6ec46761ed46814754fbd72b281477efc51481ed0ff7229fdb48187a0ac07"
+# speaker_6: its waveform and poses bit for bit, its features to a relative tolerance
+SPEAKER_6_CLIP_SHA256 = "5fb0c4ca946559dbc62b2591bf7299bd7c253aabaeff658ff17d7cf5951abbf6"
+SPEAKER_6_FEATURES_SUM = -325819.4933
 # make_corpus(seed=0), the default corpus: about 20 s to generate, so checked only on request
 # (PERSONALIZE_CHECK_DEFAULT_CORPUS=1) to keep CI time flat.
-DEFAULT_SHA256 = "4dbad695c8c4746ea10946c8a27ce88aa192eb72d0cefac82e103b2f6a1d8041"
+DEFAULT_SHA256 = "e9e63d52880a29a2561c3ee1f1903b784ffaa40057c35901d9bb300fdf5ce78b"
+DEFAULT_FEATURES = (-196810471.248, 1347523794.486)
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +95,10 @@ def test_different_seed_gives_different_data(corpus: synthetic.Corpus) -> None:
 
 def test_corpus_data_matches_the_pinned_checksums(corpus: synthetic.Corpus) -> None:
     assert synthetic.GENERATOR_VERSION == PINNED_GENERATOR_VERSION, "update the pinned checksums"
+    # Poses, styles and names bit for bit; the features (librosa's mel projection is a BLAS
+    # product, whose summation order follows the thread count) to a relative 1e-9.
     assert synthetic.corpus_checksum(corpus) == SMALL_SHA256
+    assert synthetic.features_fingerprint(corpus) == pytest.approx(SMALL_FEATURES, rel=1e-9)
     assert synthetic.corpus_checksum(synthetic.make_corpus(seed=1, **TINY)) == TINY_SEED1_SHA256
     waves = list(corpus.source.waveforms("test"))
     assert _sha256_of_arrays(*waves) == SMALL_SOURCE_TEST_WAVES_SHA256
@@ -101,7 +108,10 @@ def test_corpus_data_matches_the_pinned_checksums(corpus: synthetic.Corpus) -> N
     assert hashlib.sha256(dumped).hexdigest() == STYLES_SEED3_SHA256
     clip = synthetic.synthesize_clip(styles[-1], 8.0, (3, 1))
     assert styles[-1].name == "speaker_6"
-    assert _sha256_of_arrays(clip.wave, clip.features, clip.poses) == SPEAKER_6_CLIP_SHA256
+    assert _sha256_of_arrays(clip.wave, clip.poses) == SPEAKER_6_CLIP_SHA256
+    assert float(clip.features.astype(np.float64).sum()) == pytest.approx(
+        SPEAKER_6_FEATURES_SUM, rel=1e-9
+    )
 
 
 def test_checksum_sees_every_change(corpus: synthetic.Corpus) -> None:
@@ -132,6 +142,7 @@ def test_checksum_sees_every_change(corpus: synthetic.Corpus) -> None:
 def test_default_corpus_matches_the_pinned_checksum() -> None:
     corpus = synthetic.make_corpus(seed=0)
     assert synthetic.corpus_checksum(corpus) == DEFAULT_SHA256
+    assert synthetic.features_fingerprint(corpus) == pytest.approx(DEFAULT_FEATURES, rel=1e-9)
 
 
 def test_speaker_is_regenerated_identically(corpus: synthetic.Corpus) -> None:

@@ -339,14 +339,19 @@ _cached_corpus = functools.lru_cache(maxsize=CORPUS_CACHE_SIZE)(_generate_corpus
 """The cache behind :func:`make_corpus` (``functools.lru_cache`` of :func:`_generate_corpus`)."""
 
 
-def corpus_checksum(corpus: Corpus) -> str:
-    """SHA-256 of a corpus's data: every speaker's style, clip names, features and poses.
+def corpus_checksum(corpus: Corpus, *, features: bool = False) -> str:
+    """SHA-256 of a corpus's data: every speaker's style, clip names and poses.
 
     Two corpora have the same checksum exactly when they hold the same speakers with the same
-    styles and bit-identical clips, in the same order. The tests pin it for small
+    styles and bit-identical poses, in the same order. The tests pin it for small
     configurations, so that a change that alters the generated data (which must bump
-    :data:`GENERATOR_VERSION`) cannot go unnoticed; the waveforms are not part of it (the
-    features are computed from them).
+    :data:`GENERATOR_VERSION`) cannot go unnoticed.
+
+    The audio features are left out by default: they are librosa's log-mel of the waveforms,
+    and its mel projection is a BLAS matrix product whose summation order depends on the
+    number of threads, so the features agree across thread counts to about 1e-11 (relative),
+    not bit for bit. :func:`features_fingerprint` checks them with a tolerance;
+    ``features=True`` hashes them too (bitwise, for one thread count).
 
     Args:
         corpus: a :class:`Corpus`, e.g. from :func:`make_corpus`.
@@ -361,9 +366,24 @@ def corpus_checksum(corpus: Corpus) -> str:
         for exp in (spk.train, spk.test):
             for clip in exp.clips:
                 digest.update(clip.name.encode())
-                _hash_array(digest, clip.audio)
+                if features:
+                    _hash_array(digest, clip.audio)
                 _hash_array(digest, clip.poses)
     return digest.hexdigest()
+
+
+def features_fingerprint(corpus: Corpus) -> tuple[float, float]:
+    """(sum, sum of squares) of every audio feature of the corpus, in float64.
+
+    Compared with a relative tolerance (see :func:`corpus_checksum` for why not bitwise)."""
+    total = squares = 0.0
+    for spk in corpus.speakers:
+        for exp in (spk.train, spk.test):
+            for clip in exp.clips:
+                audio = clip.audio.astype(np.float64)
+                total += float(audio.sum())
+                squares += float(np.square(audio).sum())
+    return total, squares
 
 
 def _hash_array(digest: Any, array: np.ndarray) -> None:
