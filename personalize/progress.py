@@ -45,7 +45,7 @@ class ProgressBar(LoopPlugin):
     def before_training(self, loop: GanLoop) -> None:
         if loop.dist.rank != 0:
             return
-        plain = self.plain if self.plain is not None else not Console(stderr=True).is_terminal
+        plain = self.plain if self.plain is not None else not _stderr_is_terminal()
         if plain:  # quiet for runs shorter than one interval; then a line per interval
             self._lines, self._done, self._said = True, 0, False
             self._start = self._last = time.monotonic()
@@ -110,6 +110,11 @@ class ProgressBar(LoopPlugin):
             bar.__exit__(None, None, None)
         else:
             bar.__exit__(type(error), error, error.__traceback__)
+
+
+def _stderr_is_terminal() -> bool:
+    """Whether a live bar can be shown (stderr is an interactive terminal)."""
+    return Console(stderr=True).is_terminal
 
 
 def _clock(seconds: float) -> str:

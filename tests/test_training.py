@@ -433,6 +433,7 @@ def test_progress_bar_plugin(small_source, monkeypatch):
     import personalize.progress
 
     monkeypatch.setattr(personalize.progress, "Progress", _FakeProgress)
+    monkeypatch.setattr(personalize.progress, "_stderr_is_terminal", lambda: True)  # the bar
     _FakeProgress.instances.clear()
     model, bank = _fresh(small_source)
     loop = GanLoop(model, LoopConfig(iterations=5, batch_size=8),
@@ -463,6 +464,7 @@ def test_progress_bar_closes_when_training_raises(small_source, monkeypatch):
     import personalize.progress
 
     monkeypatch.setattr(personalize.progress, "Progress", _FakeProgress)
+    monkeypatch.setattr(personalize.progress, "_stderr_is_terminal", lambda: True)  # the bar
     _FakeProgress.instances.clear()
     model, bank = _fresh(small_source)
 
