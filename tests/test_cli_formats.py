@@ -120,3 +120,16 @@ def test_a_look_alike_name_is_refused_before_training(tiny_agent, tiny_corpus):
             known.upper(), target.train.subset(minutes=1), strategy="adapter", iterations=2
         )
     assert known.upper() not in tiny_agent.registry.names()
+
+
+def test_help_does_not_import_torch_and_demo_default_matches_the_demo():
+    import subprocess
+    import sys
+
+    from personalize import demo
+    from personalize.cli import experiments
+
+    assert experiments.DEMO_PRETRAIN_ITERATIONS == demo.PRETRAIN_ITERATIONS
+    code = "import sys, personalize.cli; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr

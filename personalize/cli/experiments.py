@@ -8,7 +8,6 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from personalize import demo as _demo
 from personalize.cli.options import (
     DATA,
     OUTPUT,
@@ -20,6 +19,10 @@ from personalize.cli.options import (
 )
 from personalize.cli.output import fmt, out, print_json, progress_label
 from personalize.errors import ConfigError, DataError
+
+DEMO_PRETRAIN_ITERATIONS = 1000
+"""``personalize demo --pretrain-iterations`` default: :data:`personalize.demo.PRETRAIN_ITERATIONS`
+(repeated here so that ``personalize --help`` does not import torch; a test keeps them equal)."""
 
 
 def demo(
@@ -42,7 +45,7 @@ def demo(
             min=1,
             rich_help_panel=TRAINING,
         ),
-    ] = _demo.PRETRAIN_ITERATIONS,
+    ] = DEMO_PRETRAIN_ITERATIONS,
     strategy: Annotated[
         str | None,
         typer.Option(
@@ -80,6 +83,8 @@ def demo(
     another from 2 minutes each, prints per-speaker PCK/FID after every step, and writes the
     agent, scores.json (the R matrices), an animation and hand heat maps to --out.
     """
+    from personalize import demo as _demo  # torch: only when the demo runs
+
     _demo.run_demo(
         out_dir,
         iterations=iterations,
