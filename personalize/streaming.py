@@ -45,14 +45,11 @@ import numpy as np
 import torch
 
 from personalize.data.audio import (
-    FMAX,
-    FMIN,
     HOP_LENGTH,
-    LOG_EPS,
     N_FFT,
     N_MELS,
     SAMPLE_RATE,
-    WIN_LENGTH,
+    log_mel,
 )
 from personalize.data.experience import AUDIO_WINDOW, WINDOW
 from personalize.data.poses import FPS, PoseStats
@@ -137,8 +134,6 @@ class _FeatureStream:
         return self._append(tail.astype(np.float32, copy=False))
 
     def _append(self, wave: np.ndarray) -> np.ndarray:
-        import librosa
-
         self.samples_16k += len(wave)
         self._buffer = np.concatenate([self._buffer, wave]) if len(self._buffer) else wave
         available = self._buffer_start + len(self._buffer)
@@ -147,23 +142,12 @@ class _FeatureStream:
             return np.zeros((0, N_MELS), np.float32)
         lo = self.frames * HOP_LENGTH - self._buffer_start
         hi = _samples_for_features(n_total) - self._buffer_start
-        mel = librosa.feature.melspectrogram(
-            y=self._buffer[lo:hi],
-            sr=SAMPLE_RATE,
-            n_fft=N_FFT,
-            hop_length=HOP_LENGTH,
-            win_length=WIN_LENGTH,
-            center=False,
-            power=1.0,
-            n_mels=N_MELS,
-            fmin=FMIN,
-            fmax=FMAX,
-        )
+        features = log_mel(self._buffer[lo:hi])
         self.frames = n_total
         keep_from = n_total * HOP_LENGTH  # the first sample of the next frame
         self._buffer = self._buffer[keep_from - self._buffer_start :].copy()
         self._buffer_start = keep_from
-        return np.log(mel + LOG_EPS).T.astype(np.float32)
+        return features
 
 
 def _materialize(generator: torch.nn.Module | None) -> torch.nn.Module | None:

@@ -123,8 +123,22 @@ def audio_features(
         wave = librosa.resample(wave, orig_sr=int(rate), target_sr=SAMPLE_RATE)
     if wave.size < N_FFT:  # resampling can shave a sample off a borderline clip
         wave = np.pad(wave, (0, N_FFT - wave.size))
+    return log_mel(wave)
+
+
+def log_mel(wave_16k: np.ndarray) -> np.ndarray:
+    """``log_mel_400`` of a 16 kHz mono waveform of at least ``N_FFT`` samples, unchecked.
+
+    The one definition of the features (offline in :func:`audio_features`, chunk by chunk in
+    :mod:`personalize.streaming`): magnitude STFT without centring, 64 mel bands, log.
+
+    Returns:
+        ``(T_a, 64)`` float32, ``T_a = 1 + (samples - N_FFT) // HOP_LENGTH``.
+    """
+    import librosa
+
     mel = librosa.feature.melspectrogram(
-        y=wave,
+        y=wave_16k,
         sr=SAMPLE_RATE,
         n_fft=N_FFT,
         hop_length=HOP_LENGTH,
