@@ -321,18 +321,55 @@ def clear_corpus_cache() -> None:
     _cached_corpus.cache_clear()
 
 
-def _generate_corpus(
-    seed: int, source_m: float, target_m: float, test_m: float, num_targets: int, clip_s: float
+def corpus_from_styles(
+    styles: Sequence[SpeakerStyle],
+    seed: int = 0,
+    *,
+    source_minutes: float = 20.0,
+    target_minutes: float = 12.0,
+    test_minutes: float = 2.5,
+    clip_seconds: float = 30.0,
 ) -> Corpus:
-    styles = speaker_styles(seed, num_targets)
+    """A corpus of explicitly given speakers, generated exactly as :func:`make_corpus` does.
+
+    :func:`make_corpus` is this function on :func:`speaker_styles`; passing other styles (for
+    example speakers calibrated against real statistics, as ``bench/check_corpus.py`` does)
+    gives a corpus with the same structure, API and seeding. Not cached.
+
+    Args:
+        styles: the source speaker's style first, then the targets' in learning order.
+        seed: corpus seed (clip seeds are ``(seed, GENERATOR_VERSION, index, split, clip)``).
+        source_minutes: training data of the source speaker, minutes.
+        target_minutes: training data of each target speaker, minutes.
+        test_minutes: held-out data of every speaker, minutes.
+        clip_seconds: approximate length of each clip, seconds.
+
+    Raises:
+        ConfigError: with fewer than two styles, or on a non-positive size.
+    """
+    if len(styles) < 2:
+        raise ConfigError(f"a corpus needs a source and at least one target; got {len(styles)}")
+    _check_sizes(
+        source_minutes=source_minutes, target_minutes=target_minutes,
+        test_minutes=test_minutes, clip_seconds=clip_seconds,
+    )  # fmt: skip
     speakers = [
         synthesize_speaker(
-            style, seed=seed, index=i, train_minutes=source_m if i == 0 else target_m,
-            test_minutes=test_m, clip_seconds=clip_s,
+            style, seed=seed, index=i, train_minutes=source_minutes if i == 0 else target_minutes,
+            test_minutes=test_minutes, clip_seconds=clip_seconds,
         )
         for i, style in enumerate(styles)
     ]  # fmt: skip
     return Corpus(source=speakers[0], targets=tuple(speakers[1:]), seed=seed)
+
+
+def _generate_corpus(
+    seed: int, source_m: float, target_m: float, test_m: float, num_targets: int, clip_s: float
+) -> Corpus:
+    return corpus_from_styles(
+        speaker_styles(seed, num_targets), seed, source_minutes=source_m,
+        target_minutes=target_m, test_minutes=test_m, clip_seconds=clip_s,
+    )  # fmt: skip
 
 
 _cached_corpus = functools.lru_cache(maxsize=CORPUS_CACHE_SIZE)(_generate_corpus)
