@@ -153,11 +153,21 @@ def _bones() -> tuple[list[tuple[int, int]], list[str], list[float]]:
     return pairs, colors, widths
 
 
-def _square_limits(points: np.ndarray, pad: float = 0.08) -> tuple[float, float, float, float]:
-    """``(x0, x1, y0, y1)`` of a square box around most of the ``(..., 2)`` points."""
+def _square_limits(
+    points: np.ndarray, pad: float = 0.08, *, exact: np.ndarray | None = None
+) -> tuple[float, float, float, float]:
+    """``(x0, x1, y0, y1)`` of a square box around most of ``points`` and all of ``exact``.
+
+    ``points`` (``(..., 2)``, usually generated poses) are bounded robustly (0.5 to 99.5th
+    percentile), so a few wild frames do not shrink the picture; every one of the ``exact``
+    points (the truth) lies inside, so what really happened is never cut at the panel edge.
+    """
     flat = points.reshape(-1, 2)
     lo = np.percentile(flat, 0.5, axis=0)
     hi = np.percentile(flat, 99.5, axis=0)
+    if exact is not None and exact.size:
+        sure = exact.reshape(-1, 2)
+        lo, hi = np.minimum(lo, sure.min(axis=0)), np.maximum(hi, sure.max(axis=0))
     lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)  # keep the neck in view
     center = (lo + hi) / 2.0
     half = max(float((hi - lo).max()) / 2.0, 1.0) * (1.0 + pad)
@@ -247,7 +257,8 @@ def _animation_frames(
     parent_idx = np.array([p for p, _ in pairs])
     child_idx = np.array([c for _, c in pairs])
     body = np.arange(7)  # neck, shoulders, elbows, wrists get dots
-    limits = _square_limits(np.concatenate([clip for _, clip in panels], axis=0))
+    truth = panels[1][1] if len(panels) > 1 else None  # the truth always fits in the frame
+    limits = _square_limits(panels[0][1], exact=truth)
     labels = 20 if len(panels) > 1 else 0
     header = (28 if title else 0) + labels
     footer = 22
@@ -354,7 +365,8 @@ class HandHistograms:
         edges_x: ``(bins + 1,)`` histogram bin edges along x.
         edges_y: ``(bins + 1,)`` bin edges along y.
         fractions: ``(rows, names, 2, bins, bins)`` fraction of a panel's frames in each bin, for
-            the left then the right hand; the last two axes are (y bin, x bin), as an image.
+            the left then the right hand; the last two axes are (y bin, x bin), as an image. A
+            hand's fractions sum to 1 less the share of its positions outside ``limits``.
         mean_poses: ``(rows, names, 52, 2)`` mean neck-relative pose of each panel.
         frames: ``(rows, names)`` number of frames pooled in each panel.
     """
@@ -386,7 +398,10 @@ def hand_histograms(
     A pure function (no matplotlib): it validates the poses, picks one square box around the
     arms and hands of every panel (so the panels can be compared), and counts the left and
     right ``joint`` positions of each speaker over ``bins x bins`` cells of that box, as a
-    fraction of the speaker's frames.
+    fraction of the speaker's frames. The box holds every true position (shoulders, elbows and
+    ``joint``), so the truth row is never cut at the panel edge; generated positions are bounded
+    robustly (0.5 to 99.5th percentile), so a few wild frames cannot shrink every panel, and the
+    ones left outside are not counted (that panel's fractions then sum to less than 1).
 
     Args:
         poses_by_name: ``{speaker: poses}``, each ``(..., 52, 2)`` PATS-normalized poses (all
@@ -417,8 +432,9 @@ def hand_histograms(
     if int(bins) < 2:
         raise ConfigError(f"bins must be at least 2, got {bins}")
     left, right = _HEATMAP_JOINTS[joint]
-    everything = np.concatenate([p for _, group in rows for p in group.values()], axis=0)
-    limits = _square_limits(everything[:, [left, right, 1, 2, 4, 5]], pad=0.12)
+    arms = [left, right, 1, 2, 4, 5]  # wrists (or hand roots), shoulders, elbows
+    pooled = [np.concatenate(list(group.values()), axis=0)[:, arms] for _, group in rows]
+    limits = _square_limits(pooled[0], pad=0.12, exact=pooled[1] if len(pooled) > 1 else None)
     x0, x1, y0, y1 = limits
     edges_x = np.linspace(x0, x1, int(bins) + 1)
     edges_y = np.linspace(y0, y1, int(bins) + 1)
@@ -455,10 +471,14 @@ def hand_heatmap(
     """ "Visual histograms": 2D histograms of where each hand goes, one column per speaker.
 
     Each panel overlays the histogram of the left (red) and right (blue) wrist positions over
-    all frames, as a fraction of the frames, on a faint mean skeleton. With ``truth_by_name`` a
-    second row shows the truth of the same speakers. All panels share the axes and the color
-    scale (square-root), so they can be compared. The numbers come from
-    :func:`hand_histograms`; this function only draws them.
+    all frames, as a fraction of the frames, on the panel's mean pose (neck, shoulders, elbows
+    and wrists averaged over its frames) drawn as a grey outline; the legend under the panels
+    names all three. With ``truth_by_name`` a second row shows the truth of the same speakers;
+    its panels contain every true position (generated positions beyond them are counted off
+    the panel, and the panel says what share). All panels share the axes and the color scale
+    (square-root), so they can be compared. The numbers come from :func:`hand_histograms`;
+    this function only draws them. Every label, title and legend entry lies inside the image,
+    however few the columns.
 
     Args:
         poses_by_name: ``{speaker: poses}``, each ``(..., 52, 2)`` PATS-normalized poses (all
@@ -483,10 +503,22 @@ def hand_heatmap(
     return path
 
 
+_PANEL_PX = 260  # side of one heat-map panel's cell
+_LEFT_PX = 34  # room for the rotated row labels ("generated", "truth")
+_RIGHT_PX = 10
+_MEAN_POSE = "#bbbbbb"
+
+
 def _draw_hand_heatmap(hists: HandHistograms, path: Path, *, label: str, title: str | None) -> None:
     """Draw :func:`hand_histograms`' panels on a mean skeleton each and save the figure."""
+    _hand_heatmap_figure(hists, label=label, title=title).savefig(path)
+
+
+def _hand_heatmap_figure(hists: HandHistograms, *, label: str, title: str | None) -> Any:
+    """The heat-map Figure, laid out in pixels so its texts fit inside even with one column."""
     _require_matplotlib()
     from matplotlib.colors import PowerNorm
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     x0, x1, y0, y1 = hists.limits
@@ -494,10 +526,9 @@ def _draw_hand_heatmap(hists: HandHistograms, path: Path, *, label: str, title: 
     pairs, _, _ = _bones()
     body_pairs = [(p, c) for p, c in pairs if c <= 6]
 
-    panel = 2.6
-    legend_px = 36
     rows, names = hists.rows, hists.names
-    fig = _new_figure(panel * 100 * len(names), panel * 100 * len(rows) + legend_px + 30)
+    width = _LEFT_PX + _PANEL_PX * len(names) + _RIGHT_PX
+    fig = _new_figure(width, _PANEL_PX * len(rows))  # the height is set once the texts are laid
     axes = fig.subplots(len(rows), len(names), squeeze=False)
     for r, row_label in enumerate(rows):
         for c, name in enumerate(names):
@@ -505,7 +536,7 @@ def _draw_hand_heatmap(hists: HandHistograms, path: Path, *, label: str, title: 
             _style_pose_axes(ax, hists.limits)
             mean = hists.mean_poses[r, c]
             for p, q in body_pairs:
-                ax.plot(mean[[p, q], 0], mean[[p, q], 1], color="#bbbbbb", lw=2, zorder=1)
+                ax.plot(mean[[p, q], 0], mean[[p, q], 1], color=_MEAN_POSE, lw=2, zorder=1)
             for h, cmap in zip(hists.fractions[r, c], ("Reds", "Blues"), strict=True):
                 ax.pcolormesh(
                     hists.edges_x,
@@ -522,36 +553,67 @@ def _draw_hand_heatmap(hists: HandHistograms, path: Path, *, label: str, title: 
                 ax.set_title(name, fontsize=10)
             if c == 0:
                 ax.set_ylabel(row_label, fontsize=10)
+            note = f"{hists.frames[r, c]} frames"
+            off = 1.0 - float(hists.fractions[r, c].sum(axis=(-1, -2)).min())
+            if off >= 0.0005:  # generated positions beyond the box are not drawn: say so
+                note += f", {off:.1%} off the panel"
             ax.text(
                 0.02,
                 0.02,
-                f"{hists.frames[r, c]} frames",
+                note,
                 transform=ax.transAxes,
                 fontsize=7,
                 color="#777777",
                 va="bottom",
             )
-    fig.legend(
-        handles=[
-            Patch(color=_LEFT, label=f"left {label}"),
-            Patch(color=_RIGHT, label=f"right {label}"),
-        ],
-        loc="lower center",
-        ncol=2,
-        frameon=False,
-        fontsize=9,
-    )
+    handles = [
+        Patch(color=_LEFT, label=f"left {label}"),
+        Patch(color=_RIGHT, label=f"right {label}"),
+        Line2D([], [], color=_MEAN_POSE, lw=2, label="mean pose (shoulders, arms)"),
+    ]
+    renderer = fig.canvas.get_renderer()
+    for ncol in (3, 2, 1):  # as many legend columns as the width holds
+        legend = fig.legend(
+            handles=handles, loc="lower center", ncol=ncol, frameon=False, fontsize=9
+        )
+        if ncol == 1 or legend.get_window_extent(renderer).width <= width - 8:
+            break
+        legend.remove()
+    bottom_px = legend.get_window_extent(renderer).height + 6
+    top_px = 24.0  # the speakers' names above the first row
+    heading = None
     if title:
-        fig.suptitle(title, fontsize=11)
+        heading = fig.suptitle(_wrap_to_width(fig, title, 11, width - 16), fontsize=11, va="top")
+        top_px += heading.get_window_extent(renderer).height + 8
+    height = top_px + _PANEL_PX * len(rows) + bottom_px
+    fig.set_size_inches(width / fig.dpi, height / fig.dpi)
+    if heading is not None:
+        heading.set_y(1.0 - 6 / height)
     fig.subplots_adjust(
-        left=0.06,
-        right=0.99,
-        bottom=legend_px / fig.bbox.height,
+        left=_LEFT_PX / width,
+        right=1.0 - _RIGHT_PX / width,
+        bottom=bottom_px / height,
+        top=1.0 - top_px / height,
         wspace=0.05,
         hspace=0.08,
-        top=0.9 if title else 0.94,
     )
-    fig.savefig(path)
+    return fig
+
+
+def _wrap_to_width(fig: Any, text: str, fontsize: float, max_px: float) -> str:
+    """``text`` broken into lines no wider than ``max_px`` pixels at ``fontsize`` (measured)."""
+    import textwrap
+
+    renderer = fig.canvas.get_renderer()
+    probe = fig.text(0, 0, text, fontsize=fontsize)
+    try:
+        chars = len(text)
+        while chars > 8 and probe.get_window_extent(renderer).width > max_px:
+            chars = max(8, int(chars * 0.9))
+            probe.set_text(textwrap.fill(text, chars))
+        return probe.get_text()
+    finally:
+        probe.remove()
 
 
 def speed_histogram(

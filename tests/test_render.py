@@ -224,3 +224,93 @@ def test_forgetting_plot_png(tmp_path: Path) -> None:
         render.forgetting_plot({"a": np.zeros((2, 2))}, tmp_path / "x.png")
     with pytest.raises(ConfigError):
         render.forgetting_plot({}, tmp_path / "x.png")
+
+
+# ----------------------------------------------------------------------------- heat-map layout
+
+
+def _long_reach(frames: int = 1000, seed: int = 7) -> np.ndarray:
+    """Poses whose left wrist, in 3 frames of ``frames`` (under 0.5 %), reaches far to the left."""
+    poses = _clip(frames, seed=seed)
+    poses[::400, 6] = (-2500.0, 300.0)  # a percentile box would leave these out
+    return poses
+
+
+def _heatmap_figure(columns: int, title: str | None) -> object:
+    """The heat-map figure of ``columns`` speakers with a truth row, drawn on its Agg canvas."""
+    names = ["oliver", "maher", "chemistry", "ytch_prof"][:columns]
+    generated = {n: _clip(40, seed=k) for k, n in enumerate(names)}
+    truth = {n: _long_reach(seed=10 + k) for k, n in enumerate(names)}
+    hists = render.hand_histograms(generated, truth_by_name=truth, bins=16)
+    fig = render._hand_heatmap_figure(hists, label="wrist", title=title)
+    fig.canvas.draw()
+    return fig
+
+
+@pytest.mark.parametrize("columns", [1, 4])
+@pytest.mark.parametrize("title", [None, "cdiffgan after experience 4 (ytch_prof), seed 0"])
+def test_heatmap_texts_lie_inside_the_image(columns: int, title: str | None) -> None:
+    """Row labels, speaker names, title, notes and legend are all drawn within the canvas."""
+    from matplotlib.text import Text
+
+    fig = _heatmap_figure(columns, title)
+    renderer = fig.canvas.get_renderer()
+    box = fig.bbox
+    texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()]
+    shown = {t.get_text() for t in texts}
+    assert {"generated", "truth", "left wrist", "right wrist"} <= shown
+    for text in texts:
+        ext = text.get_window_extent(renderer)
+        assert ext.x0 >= box.x0 - 0.5 and ext.x1 <= box.x1 + 0.5, text.get_text()
+        assert ext.y0 >= box.y0 - 0.5 and ext.y1 <= box.y1 + 0.5, text.get_text()
+    axes = fig.axes[0]
+    label = axes.yaxis.label
+    assert label.get_text() == "generated" and label.get_rotation() == 90
+
+
+def test_heatmap_legend_names_the_grey_outline() -> None:
+    """The grey lines in every panel are the panel's mean pose, and the legend says so."""
+    from matplotlib.colors import to_hex
+
+    fig = _heatmap_figure(2, None)
+    (legend,) = fig.legends
+    labels = [t.get_text() for t in legend.get_texts()]
+    entries = dict(zip(labels, legend.legend_handles, strict=True))
+    outline = entries["mean pose (shoulders, arms)"]
+    for ax in fig.axes:
+        colors = {to_hex(line.get_color()) for line in ax.get_lines()}
+        assert colors == {to_hex(outline.get_color())}
+
+
+def test_heatmap_truth_is_never_cut_at_the_panel_edge() -> None:
+    """Every true wrist position lies inside the panels, however rare its reach."""
+    truth = _long_reach()
+    generated = _clip(200, seed=3)
+    hists = render.hand_histograms({"oliver": generated}, truth_by_name={"oliver": truth})
+    x0, x1, y0, y1 = hists.limits
+    for joint in (3, 6):
+        assert x0 <= truth[:, joint, 0].min() and truth[:, joint, 0].max() <= x1
+        assert y0 <= truth[:, joint, 1].min() and truth[:, joint, 1].max() <= y1
+    np.testing.assert_allclose(hists.fractions[1].sum(axis=(-1, -2)), 1.0)  # none dropped
+
+
+def test_heatmap_says_how_much_generated_motion_is_off_the_panel() -> None:
+    """A few wild generated frames do not shrink the panels; the panel reports them instead."""
+    wild = _clip(200, seed=3)
+    wild[:2, 6] = (9000.0, 9000.0)  # 1 % of the left wrist's positions
+    calm = _clip(200, seed=4)
+    hists = render.hand_histograms({"oliver": wild}, truth_by_name={"oliver": calm}, bins=16)
+    assert hists.limits[1] < 2000.0  # the box follows the bulk, not the two outliers
+    assert hists.fractions[0, 0, 0].sum() == pytest.approx(0.99)
+    fig = render._hand_heatmap_figure(hists, label="wrist", title=None)
+    notes = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert notes == ["200 frames, 1.0% off the panel", "200 frames"]
+
+
+def test_animation_frame_holds_the_whole_truth() -> None:
+    """The animation's box contains every true joint, generated outliers aside."""
+    truth = _long_reach(200)
+    x0, x1, y0, y1 = render._square_limits(_clip(200, seed=2), exact=truth)
+    flat = truth.reshape(-1, 2)
+    assert x0 <= flat[:, 0].min() and flat[:, 0].max() <= x1
+    assert y0 <= flat[:, 1].min() and flat[:, 1].max() <= y1
