@@ -128,10 +128,7 @@ def test_allow_silent():
     np.testing.assert_allclose(feats, np.log(1e-6), atol=1e-5)
 
 
-@pytest.mark.filterwarnings(
-    "ignore::UserWarning", "ignore::FutureWarning", "ignore::DeprecationWarning"
-)
-def test_missing_and_unreadable_files(tmp_path):
+def test_missing_and_unreadable_files(tmp_path):  # warns nothing: see test_audio_errors.py
     with pytest.raises(AudioError, match="does not exist"):
         audio_features(tmp_path / "nope.wav")
     garbage = tmp_path / "garbage.wav"

@@ -31,10 +31,16 @@ SILENCE_PEAK = 1e-4
 def load_waveform(path: str | Path) -> tuple[np.ndarray, int]:
     """Read an audio file as float32 ``(samples,)`` or ``(samples, channels)`` and its rate.
 
-    Uses soundfile (wav, flac, ogg) and falls back to librosa's decoder (mp3 and others).
+    Uses soundfile (wav, flac, ogg, mp3, aiff), then audioread's decoders of other formats (an
+    installed ffmpeg, GStreamer or Core Audio reads m4a, webm, aac, wma, ...). The fallback is
+    called directly rather than through ``librosa.load``, whose way to it warns twice on every
+    use (and is deprecated), and without audioread's stdlib reader, which reads only what
+    soundfile reads and leaks a file handle on tiny files. So a file that loads through the
+    fallback loads quietly, and one that nothing reads gives one line naming the file and, in
+    brief, what each decoder said. Other warnings pass through.
 
     Raises:
-        AudioError: if the file does not exist or cannot be decoded.
+        AudioError: if the file does not exist or no decoder can read it.
     """
     import soundfile as sf
 
@@ -44,17 +50,70 @@ def load_waveform(path: str | Path) -> tuple[np.ndarray, int]:
     try:
         data, rate = sf.read(str(path), dtype="float32", always_2d=False)
         return data, int(rate)
-    except Exception as sf_error:  # noqa: BLE001 - try the second decoder, then report both
+    except Exception as sf_error:  # noqa: BLE001 - try the other decoders, then report both
         try:
-            import librosa
-
-            data, rate = librosa.load(str(path), sr=None, mono=False)
-            return np.asarray(data, dtype=np.float32).T, int(rate)
-        except Exception:  # noqa: BLE001
+            return _decode_with_audioread(path)
+        except Exception as fallback_error:  # noqa: BLE001
             raise AudioError(
-                f"cannot read audio file {str(path)!r}: {sf_error}; "
-                "use a wav, flac, ogg or mp3 file"
+                f"cannot read audio file {str(path)!r}: soundfile: {_decoder_said(sf_error)}; "
+                f"{_fallback_said(fallback_error)}. Use a wav, flac, ogg or mp3 file"
             ) from None
+
+
+class _NoFallbackDecoder(RuntimeError):
+    """No decoder beyond soundfile is installed (no ffmpeg, GStreamer or Core Audio)."""
+
+
+def _fallback_backends() -> list[type]:
+    """audioread's installed decoders other than its stdlib reader (which soundfile covers)."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            # audioread imports aifc, audioop and sunau, which Python 3.11-3.12 flag as
+            # deprecated at import time: a note to audioread's authors, not to our users.
+            warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"audioread\b")
+            import audioread
+            from audioread.rawread import RawAudioFile
+
+            backends = audioread.available_backends()
+    except ImportError:  # audioread comes with librosa < 1.0; later versions may not bring it
+        return []
+    return [backend for backend in backends if backend is not RawAudioFile]
+
+
+def _decode_with_audioread(path: Path) -> tuple[np.ndarray, int]:
+    """Decode ``path`` with audioread: float32 ``(samples,)`` or ``(samples, channels)``, rate."""
+    backends = _fallback_backends()
+    if not backends:
+        raise _NoFallbackDecoder(
+            "no other decoder is installed (install ffmpeg to read m4a, webm, aac and more)"
+        )
+    import audioread
+
+    with audioread.audio_open(str(path), backends=backends) as reader:
+        rate, channels = int(reader.samplerate), int(reader.channels)
+        pcm = b"".join(reader)  # 16-bit signed little-endian PCM, channels interleaved
+    data = np.frombuffer(pcm, dtype="<i2").astype(np.float32) / 32768.0
+    if channels > 1:
+        data = data[: len(data) - len(data) % channels].reshape(-1, channels)
+    return data, rate
+
+
+def _decoder_said(error: BaseException) -> str:
+    """A decoder's error in brief, on one line (libsndfile's own words when it has them)."""
+    said = getattr(error, "error_string", None) or str(error)
+    said = " ".join(said.split()).rstrip(".") or type(error).__name__
+    return said if len(said) <= 200 else said[:197] + "..."
+
+
+def _fallback_said(error: BaseException) -> str:
+    """What the audioread fallback said, for the error message."""
+    if isinstance(error, _NoFallbackDecoder):
+        return str(error)
+    if type(error).__name__ == "NoBackendError":  # audioread's, without a message
+        return "audioread: none of its decoders reads it"
+    return f"audioread: {_decoder_said(error)}"
 
 
 def _to_mono(wave: np.ndarray) -> np.ndarray:
