@@ -18,9 +18,10 @@ import copy
 import json
 import math
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, overload
 
@@ -643,6 +644,39 @@ class Agent(SpeakerPacksMixin):
             return scores
         test = Experience(name, experience.clips, source=experience.source)
         return {"model": scores, **baseline_scores(baselines, test, self.stats, source=self)}
+
+    def rescore(self, tests: Mapping[str, Experience]) -> dict[str, dict[str, float]]:
+        """Score speakers again on held-out data and store the scores, as a new version.
+
+        A speaker's registry scores are those of learning time until it is re-scored, and the
+        agent keeps no speaker's poses, so the held-out data is passed in. Each speaker is
+        scored as :meth:`evaluate` scores it; then their records' ``metrics`` and
+        ``scored_at`` change in one commit (action ``rescore NAME, ...``, atomic where the
+        agent is saved); nothing else changes. An error leaves the agent as it was.
+
+        Args:
+            tests: speaker name → that speaker's held-out data.
+
+        Returns:
+            speaker name → its new scores (:data:`personalize.evaluation.SCORE_KEYS`).
+
+        Raises:
+            ConfigError: ``tests`` is empty.
+            UnknownSpeakerError: a speaker the agent does not know (before anything is scored).
+            DataError: data without a 64-frame window to score (nothing is stored).
+        """
+        if not tests:
+            raise ConfigError("rescore needs the held-out data of at least one speaker")
+        for name in tests:
+            self.registry.get(name)
+        scores = {name: self.evaluate(exp, speaker=name) for name, exp in tests.items()}
+        now = datetime.now(UTC).isoformat()
+        with self._transaction(f"rescore {', '.join(scores)}"):
+            for record in self.registry.speakers:
+                if record.name in scores:
+                    record.metrics = scores[record.name]
+                    record.scored_at = now
+        return scores
 
     def source_model(self, speaker: str | None = None) -> tuple[GestureModel, int]:
         """The unadapted source model and the style row it generates ``speaker`` with.

@@ -66,7 +66,11 @@ class SpeakerRecord(BaseModel):
     data_seconds: float = 0.0
     """Duration of the data the speaker was learned from."""
     metrics: dict[str, float] = Field(default_factory=dict)
-    """Held-out scores at learning time."""
+    """Held-out scores: at learning time, or when last re-scored (``scored_at``)."""
+    scored_at: str | None = None
+    """When ``metrics`` were measured (ISO 8601, UTC), set by :meth:`Agent.rescore`. None
+    until a re-score (and in every record written before this field existed): the scores are
+    then those of learning time, and :attr:`scored` falls back to ``learned_at``."""
     memory_kind: str = "nothing"
     """What is kept of this speaker's data: ``nothing``, ``inputs`` or ``real data``."""
     memory_bytes: int = 0
@@ -84,6 +88,11 @@ class SpeakerRecord(BaseModel):
     @classmethod
     def _valid_name(cls, v: str) -> str:
         return _stored_name(v)
+
+    @property
+    def scored(self) -> str:
+        """When ``metrics`` were measured: ``scored_at``, else ``learned_at``."""
+        return self.scored_at or self.learned_at
 
 
 class Registry(BaseModel):

@@ -300,25 +300,100 @@ def add_speaker(
 
 def speakers(
     agent_dir: AgentDir,
+    rescore: Annotated[
+        bool,
+        typer.Option(
+            "--rescore",
+            help="Score the speakers again on their held-out data in --data and store the "
+            "scores (a new version); the agent keeps no speaker's poses, so --data is needed.",
+            rich_help_panel=DATA,
+        ),
+    ] = False,
+    data: Annotated[
+        Path | None,
+        typer.Option(
+            help="With --rescore: a data folder (SPEAKER/test), a PATS root, or with --speaker "
+            "a folder of clip pairs.",
+            rich_help_panel=DATA,
+        ),
+    ] = None,
+    speaker: Annotated[
+        str | None,
+        typer.Option(
+            help="With --rescore: re-score only this speaker (default: every known speaker "
+            "with test data in --data).",
+            rich_help_panel=DATA,
+        ),
+    ] = None,
+    wait: Wait = 600.0,
     as_json: Annotated[bool, json_flag("the registry", panel=None)] = False,
 ) -> None:
-    """List the speakers an agent knows, in learning order."""
-    agent = load_agent(agent_dir)
+    """List the speakers an agent knows, in learning order, with their scores and when they
+    were measured.
+
+    Scores are those of learning time until `--rescore --data DIR` measures them again on
+    DIR's held-out data and stores them as a new version; the `scored` column says when.
+    """
+    rescored: list[str] = []
+    skipped: dict[str, str] = {}
+    if rescore:
+        if data is None:
+            raise ConfigError(
+                "--rescore needs held-out data: the agent keeps no speaker's poses; pass "
+                "--data DIR (a folder of SPEAKER/test folders, or a PATS root), or --speaker "
+                "NAME --data DIR"
+            )
+        with locked(agent_dir, wait, quiet=as_json):
+            agent = load_agent(agent_dir)
+            with spinner("loading test data", not as_json):
+                tests, skipped = _rescore_data(agent, data, speaker)
+            with spinner(f"re-scoring {', '.join(tests)}", not as_json):
+                agent.rescore(tests)
+            rescored = list(tests)
+    elif data is not None or speaker is not None:
+        raise ConfigError("--data and --speaker are for --rescore; add --rescore to re-score")
+    else:
+        agent = load_agent(agent_dir)
     if as_json:
-        print_json(agent.describe())
+        described = agent.describe()
+        if rescore:
+            described.update(rescored=rescored, not_rescored=skipped)
+        print_json(described)
         return
+    if rescore:
+        out.print(
+            f"re-scored {', '.join(rescored)} on {data} → version {agent.version}", markup=False
+        )
+        for name, why in skipped.items():
+            out.print(f"not re-scored: {name}: {why}", markup=False)
+    from rich import box
+
     table = Table(
         title=f"{agent_dir} — version {agent.version}, preset {agent.model.config.preset}",
         title_justify="left",
+        caption="PCK ↑ higher is better, FID ↓ lower is better (docs/metrics.md); scored: when "
+        "they were measured (UTC): at learning, or by `personalize speakers --rescore`",
+        caption_justify="left",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
+        show_edge=False,
+        collapse_padding=True,
     )
-    for col in ("speaker", "strategy", "data", "PCK ↑", "FID ↓", "kept", "learned"):
-        table.add_column(col, justify="right" if col in ("data", "PCK ↑", "FID ↓") else "left")
+    right = ("data", "PCK ↑", "FID ↓")
+    for col in ("speaker", "strategy", "data", "PCK ↑", "FID ↓", "kept", "learned", "scored"):
+        table.add_column(
+            col,
+            justify="right" if col in right else "left",
+            no_wrap=col in ("speaker", "data"),
+            overflow="fold",
+        )
     for s in agent.speakers:
         kept = (
             "nothing"
             if s.memory_kind == "nothing"
             else (f"{s.memory_kind} ({human_bytes(s.memory_bytes)})")
         )
+        scored = "at learning" if s.scored_at is None else _when(s.scored_at)
         table.add_row(
             s.name,
             s.strategy,
@@ -326,9 +401,55 @@ def speakers(
             fmt(s.metrics.get("pck")),
             fmt(s.metrics.get("fid")),
             kept,
-            s.learned_at[:19].replace("T", " "),
+            _when(s.learned_at),
+            scored if s.metrics else "—",
         )
     out.print(table)
+
+
+def _when(iso: str) -> str:
+    """An ISO time as a table cell: date, hours and minutes."""
+    return iso[:16].replace("T", " ")
+
+
+def _rescore_data(
+    agent: Any, data: Path, speaker: str | None
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """The held-out data ``--rescore`` scores each speaker on, and why the others have none.
+
+    Returns:
+        (speaker → test experience, speaker → the reason it cannot be re-scored).
+
+    Raises:
+        UnknownSpeakerError: ``speaker`` is not known to the agent.
+        DataError: no speaker of the agent has test data in ``data`` (naming each reason).
+    """
+    from personalize.cli.core import one_line
+    from personalize.data.speaker_dir import list_speakers
+
+    if speaker is not None:
+        agent.registry.get(speaker)
+        return {speaker: load_data(data, speaker, "test")}, {}
+    in_data = set(list_speakers(data))
+    tests: dict[str, Any] = {}
+    skipped: dict[str, str] = {}
+    for name in agent.registry.names():
+        if name not in in_data:
+            skipped[name] = f"no {name} folder in {str(data)!r}"
+            continue
+        try:
+            found = held_out_data(data, name)
+        except DataError as error:
+            skipped[name] = one_line(str(error))
+            continue
+        if found is None:
+            skipped[name] = f"no test data of {name} in {str(data)!r}"
+        else:
+            tests[name] = found
+    if not tests:
+        reasons = "; ".join(f"{name}: {why}" for name, why in skipped.items())
+        raise DataError(f"nothing to re-score in {str(data)!r} ({reasons})")
+    return tests, skipped
 
 
 def list_strategies(
