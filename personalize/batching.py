@@ -170,6 +170,9 @@ class WindowBank:
         self.target: torch.Tensor | None = None
         self.modes: torch.Tensor | None = None
         self.audio_features: torch.Tensor | None = None
+        self.weights: torch.Tensor | None = None
+        """Sampling weight of every window (None: uniform), e.g. set by
+        :class:`personalize.importance.AdversarialImportanceSampling`."""
         if keep_poses:
             z = stats.encode(windows.poses)
             self.target = torch.from_numpy(z).to(device)
@@ -214,8 +217,12 @@ class WindowBank:
         )
 
     def sample(self, n: int, generator: torch.Generator) -> Batch:
-        """``n`` windows drawn uniformly with replacement (seeded by ``generator``)."""
-        return self.take(torch.randint(len(self), (n,), generator=generator))
+        """``n`` windows drawn with replacement (seeded by ``generator``): uniformly, or in
+        proportion to :attr:`weights` when they are set."""
+        if self.weights is None:
+            return self.take(torch.randint(len(self), (n,), generator=generator))
+        weights = self.weights.detach().double().cpu()
+        return self.take(torch.multinomial(weights, n, True, generator=generator))
 
     def all(self) -> Batch:
         """Every window, in order."""

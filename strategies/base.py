@@ -11,14 +11,16 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 import torch
-from pydantic import ValidationError
+from pydantic import Field, ValidationError
 
 from personalize.batching import WindowBank
 from personalize.data.experience import Experience
 from personalize.data.poses import PoseStats
+from personalize.importance import AdversarialImportanceSampling
 from personalize.memory import Keeps, SpeakerMemory
 from personalize.model import GestureModel
 from personalize.training import (
+    MAX_ITERATIONS,
     BatchSize,
     GanLoop,
     Iterations,
@@ -72,6 +74,12 @@ class StrategyConfig(Settings):
     """What mixes the sub-generators in training (``LoopConfig.mixture``): the target's
     k-means labels, as Mix-StAGE trains, or the classifier's predictions (the behaviour
     before issue 11, which averages the modes into a collapsed mean pose)."""
+    importance_sampling: bool = False
+    """Draw the new speaker's windows by AISLe's adversarial importance weights (thesis
+    ch. 3.3.1, :mod:`personalize.importance`) instead of uniformly. Off by default: measured
+    in ``bench/bench_collapse.py`` (docs/results.md, issue 11)."""
+    importance_every: int = Field(50, ge=1, le=MAX_ITERATIONS)
+    """Iterations between two estimates of the importance weights."""
 
     def loop_config(self, **overrides) -> LoopConfig:
         """The shared loop's settings for this strategy."""
@@ -122,14 +130,16 @@ class LearningContext:
     plugins: list[LoopPlugin] = field(default_factory=list)
 
     def new_bank(self) -> WindowBank:
-        """The new speaker's training windows, z-normalized and mode-labelled."""
-        return WindowBank(
+        """The new speaker's training windows, z-normalized and mode-labelled (also kept as
+        :attr:`current_bank`, the bank importance sampling re-weights)."""
+        self.current_bank = WindowBank(
             self.experience.windows(),
             self.stats,
             self.row,
             self.model.mode_centers.cpu().numpy(),
             device=self.device,
         )
+        return self.current_bank
 
     def memory_bank(self, memory: SpeakerMemory) -> WindowBank:
         """An old speaker's kept real windows as a bank (real data, not the current speaker)."""
@@ -149,6 +159,8 @@ class StrategyOutcome:
     """The memory the agent should keep afterwards for every speaker (replaces the old)."""
     adapter: torch.nn.Module | None = None
     """A private per-speaker adapter (``adapter`` strategy) instead of changed shared weights."""
+    current_bank: WindowBank | None = None
+    """The new speaker's bank, once :meth:`new_bank` has built it."""
 
 
 class Strategy:
@@ -210,6 +222,11 @@ class Strategy:
         ``progress`` (default ``ctx.progress``) asks for one.
         """
         progress = ctx.progress if progress is None else progress
+        if self.config.importance_sampling and ctx.current_bank is not None:
+            plugins = [
+                AdversarialImportanceSampling(ctx.current_bank, self.config.importance_every),
+                *plugins,
+            ]
         trainable = self.trainable(ctx.model) if trainable is None else trainable
         before = {p: p.requires_grad for p in ctx.model.generator.parameters()}
         for p in ctx.model.generator.parameters():
