@@ -1,6 +1,8 @@
 """``personalize demo``: the main job on the embedded synthetic corpus (SPEC 9).
 
-1. Generate the seeded synthetic corpus (a source speaker and 4 target speakers).
+1. Generate the seeded synthetic corpus (a source speaker and 4 target speakers), then print
+   the plan and an estimate of its wall time from a few training iterations timed just now on
+   a throwaway model (:func:`estimate_demo`; it leaves the results unchanged).
 2. Pretrain the source model, keeping 2 minutes of the source speaker's inputs (the product
    default of :meth:`Agent.pretrain`, so that ``cdiffgan`` does not forget it), or load it
    from the cache (``$PERSONALIZE_CACHE``, default ``~/.cache/personalize``, one folder per
@@ -12,15 +14,22 @@
    baselines (:mod:`personalize.baselines`, from the speaker's 2-minute subset).
 4. Write to the output folder: the agent, ``scores.json`` (the R matrices, continual
    metrics and baselines), an animation of the last speaker next to the truth, a still frame
-   of it, hand heat maps (generated vs truth) and the forgetting curves.
+   of it, hand heat maps (generated vs truth), the forgetting curves and a short speech clip
+   of the last speaker; then print the commands to try next on them (:func:`what_next`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import random
+import shlex
 import shutil
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +49,7 @@ from personalize.continual import (
 from personalize.errors import ConfigError, DataError, PersonalizeError
 from personalize.evaluation import POSE_KEYS
 from personalize.source_cache import SourceKey, cache_root, load_source, store_source
+from personalize.training import LoopPlugin
 
 PREFERRED_STRATEGIES = ("cdiffgan", "replay", "finetune")
 """The demo's strategy when none is given: the first of these that is registered."""
@@ -61,7 +71,50 @@ METRICS = tuple(k for k in R_METRICS if k in POSE_KEYS)
 """Metrics kept in the R matrices of ``scores.json``: the pose scores of the benchmark's
 (``pck``, ``fid``, ``l1``, ``w1_speed``)."""
 
-__all__ = ["METRICS", "cache_dir", "cache_root", "choose_strategy", "run_demo"]
+TARGET_SECONDS = 600.0
+"""The demo's promise on an idle 2-core machine (README): an estimate above it says so."""
+
+PROBE_ITERATIONS = 5
+"""Iterations the estimate times per loop (pretraining and learning); the first iteration of
+each kind (D or G step) is a warm-up and is not counted when there are more."""
+
+PROBE_MINUTES = 1.0
+"""Minutes of the source speaker's training data the estimate's throwaway model trains on
+(the time per iteration depends on the batch size and the model, not on the data size)."""
+
+PICTURES_ALLOWANCE = 15.0
+"""Seconds the estimate allows for the pictures: a fixed allowance, not measured (rendering
+them is not rehearsed); about what the demo's pictures take on an idle 2-core machine."""
+
+SPEECH_SECONDS = 10.0
+"""Length of the speech clip the demo writes for :func:`what_next`'s ``generate`` command."""
+
+LEGEND = (
+    "PCK ↑: fraction of the joints within a tolerance of the truth (0-1, higher is better). "
+    "FID ↓: Fréchet distance between the generated and the real pose-feature distributions "
+    "(lower is better). Δ: change since the speaker was learned (for the source: since "
+    "pretraining); ΔPCK < 0 or ΔFID > 0 is forgetting. median, retrieval: PCK of the "
+    "speaker's baselines, its median training pose and the training window nearest in speech "
+    "(personalize.baselines)."
+)
+"""The legend under the demo's first score table."""
+
+LEGEND_SHORT = (
+    "PCK ↑ higher is better, FID ↓ lower is better; Δ since learned (source: since "
+    "pretraining); median, retrieval: baselines' PCK (legend under the first table)"
+)
+"""The reminder under the later tables."""
+
+__all__ = [
+    "METRICS",
+    "DemoEstimate",
+    "cache_dir",
+    "cache_root",
+    "choose_strategy",
+    "estimate_demo",
+    "run_demo",
+    "what_next",
+]
 
 
 def cache_dir(preset: str, seed: int, iterations: int) -> Path:
@@ -92,6 +145,237 @@ def choose_strategy(requested: str | None) -> tuple[str, str]:
     )
 
 
+# ------------------------------------------------------------------------------ the estimate
+
+
+class _IterationTimer(LoopPlugin):
+    """Wall time of every loop iteration, by kind (a D step or a G step)."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, list[float]] = {"d": [], "g": []}
+        self.d_prob = 0.5
+        self._start = 0.0
+        self._kind: str | None = None
+
+    def before_training(self, loop: Any) -> None:
+        self.d_prob = float(loop.config.d_prob)
+
+    def before_iteration(self, loop: Any) -> None:
+        self._kind = None
+        self._start = time.perf_counter()
+
+    def before_d_step(self, loop: Any) -> None:
+        self._kind = "d"
+
+    def before_g_step(self, loop: Any) -> None:
+        self._kind = "g"
+
+    def after_iteration(self, loop: Any) -> None:
+        if self._kind is not None:
+            self.times[self._kind].append(time.perf_counter() - self._start)
+
+    def total(self) -> float:
+        """Seconds spent in the timed iterations."""
+        return sum(self.times["d"]) + sum(self.times["g"])
+
+    def mean_iteration(self) -> float:
+        """Expected seconds per iteration: ``d_prob`` × a D step + (1 − ``d_prob``) × a G step.
+
+        Each kind's mean leaves out its first (warm-up) iteration when there are more; a kind
+        not drawn in the few timed iterations takes the other's mean.
+        """
+        means = {k: float(np.mean(v[1:] or v)) for k, v in self.times.items() if v}
+        if not means:
+            return 0.0
+        d = means.get("d", means.get("g", 0.0))
+        g = means.get("g", d)
+        return self.d_prob * d + (1.0 - self.d_prob) * g
+
+
+@dataclass
+class DemoEstimate:
+    """The demo's wall time, estimated from iterations timed just now (seconds)."""
+
+    pretrain_per_iteration: float
+    """Seconds per pretraining iteration (measured)."""
+    learn_per_iteration: float
+    """Seconds per learning iteration of the demo's strategy (measured)."""
+    pretraining: float
+    """Source pretraining: the timed setup, the iterations and its validation scoring (0 when
+    the source is cached)."""
+    learning: float
+    """Every target: the per-speaker overhead (model copies, the held-out slice's scores,
+    the commit) plus the iterations, all measured on the first target."""
+    scoring: float
+    """Scoring held-out data and baselines after pretraining and after every experience: the
+    number of scorings × the measured time of one."""
+    pictures: float
+    """The fixed allowance :data:`PICTURES_ALLOWANCE` (not measured)."""
+    measured_in: float
+    """Seconds the measurement itself took."""
+
+    @property
+    def total(self) -> float:
+        """The estimated wall time of the demo from the plan on, in seconds."""
+        return self.pretraining + self.learning + self.scoring + self.pictures
+
+
+@contextmanager
+def _random_state_kept() -> Iterator[None]:
+    """Run a block, then put back every global random state it could draw from: torch's CPU
+    generator (and every CUDA device's, through ``torch.random.fork_rng``), NumPy's global
+    generator and Python's ``random``."""
+    import torch
+
+    np_state, py_state = np.random.get_state(), random.getstate()
+    try:
+        with torch.random.fork_rng():
+            yield
+    finally:
+        np.random.set_state(np_state)
+        random.setstate(py_state)
+
+
+def estimate_demo(
+    corpus: Any,
+    tasks: list[Task],
+    *,
+    strategy: str,
+    iterations: int,
+    pretrain_iterations: int,
+    pretrained: bool,
+    preset: str = "cpu",
+    seed: int = 0,
+    keep_inputs_minutes: float = 2.0,
+) -> DemoEstimate:
+    """Estimate the demo's wall time from a few iterations of the real loops timed now.
+
+    A throwaway agent is pretrained for :data:`PROBE_ITERATIONS` iterations on
+    :data:`PROBE_MINUTES` of the source speaker's data (the demo's model, preset and batch
+    size), then learns the first target for as many iterations with the demo's strategy; one
+    held-out scoring and one baseline scoring are timed on it. Each time is multiplied by what
+    the demo plans (``pretrain_iterations``, ``iterations`` per speaker, the scorings after
+    every experience), plus :data:`PICTURES_ALLOWANCE`.
+
+    The results of the demo do not depend on it: the throwaway agent shares no object with the
+    demo's (it is built from scratch, in memory, never saved), the data it reads are not
+    changed, and every global random state it could advance (torch, NumPy, ``random``) is put
+    back afterwards (:func:`_random_state_kept`), so the seeded run draws exactly what it drew
+    without the estimate (tests/test_demo_plan.py compares the weights and scores).
+
+    Args:
+        corpus: the demo's synthetic corpus.
+        tasks: the demo's experiences, in order (the first one is learned by the probe).
+        strategy: the demo's strategy.
+        iterations: training iterations per target speaker.
+        pretrain_iterations: source pretraining iterations.
+        pretrained: whether the source model is pretrained now (False: loaded from the cache,
+            then pretraining costs nothing).
+        preset: model size preset.
+        seed: seed of the probe (as the demo's).
+        keep_inputs_minutes: what the source keeps, as the demo's (``cdiffgan`` rehearses it).
+
+    Returns:
+        A :class:`DemoEstimate`.
+    """
+    from personalize.agent import Agent
+    from personalize.baselines import baseline_scores
+
+    start = time.perf_counter()
+    src, first = corpus.source, tasks[0]
+    with _random_state_kept():
+        pre = _IterationTimer()
+        t0 = time.perf_counter()
+        probe = Agent.pretrain(
+            src.train.subset(minutes=PROBE_MINUTES, seed=seed),
+            preset=preset,
+            iterations=PROBE_ITERATIONS,
+            seed=seed,
+            keep_inputs_minutes=keep_inputs_minutes,
+            plugins=[pre],
+        )
+        pre_setup = max(0.0, time.perf_counter() - t0 - pre.total())
+        learn = _IterationTimer()
+        t0 = time.perf_counter()
+        probe.learn_speaker(
+            first.name, first.train, strategy, iterations=PROBE_ITERATIONS, seed=seed,
+            plugins=[learn],
+        )  # fmt: skip
+        learn_setup = max(0.0, time.perf_counter() - t0 - learn.total())
+        t0 = time.perf_counter()
+        probe.evaluate(first.test, speaker=first.name)
+        one_scoring = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        baseline_scores(first.train, first.test, probe.stats, source=probe)
+        one_baseline = time.perf_counter() - t0
+    m = len(tasks)
+    # Scorings: the source after pretraining and after each experience, each learned target
+    # after each experience (1 + 2 + ... + m); one baseline scoring per speaker.
+    scorings = 1 + m + m * (m + 1) // 2
+    return DemoEstimate(
+        pretrain_per_iteration=pre.mean_iteration(),
+        learn_per_iteration=learn.mean_iteration(),
+        pretraining=(
+            pre_setup + pretrain_iterations * pre.mean_iteration() + one_scoring
+            if pretrained
+            else 0.0
+        ),
+        learning=m * (learn_setup + iterations * learn.mean_iteration()),
+        scoring=scorings * one_scoring + (m + 1) * one_baseline,
+        pictures=PICTURES_ALLOWANCE,
+        measured_in=time.perf_counter() - start,
+    )
+
+
+def duration(seconds: float) -> str:
+    """A wall time for people: ``45 s``, ``7 min``, ``1 h 20 min``."""
+    if seconds < 90:
+        return f"{max(1, round(seconds))} s"
+    minutes = round(seconds / 60)
+    if minutes < 60:
+        return f"{minutes} min"
+    return f"{minutes // 60} h {minutes % 60:02d} min"
+
+
+def _load_note(threads: int) -> tuple[str, bool]:
+    """The machine's load beside its cores, and whether it looks busy (load above cores)."""
+    from personalize.threads import available_cores
+
+    cores = available_cores()
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # not on this platform
+        return f"{threads} torch thread(s) on {cores} core(s)", False
+    text = f"{threads} torch thread(s) on {cores} core(s), load average {load:.1f}"
+    return text, load > cores
+
+
+def _estimate_lines(estimate: DemoEstimate, threads: int, busy: bool, load: str) -> list[str]:
+    """The estimate line, and the advice when it is over :data:`TARGET_SECONDS`."""
+    parts = []
+    if estimate.pretraining:
+        parts.append(f"{estimate.pretrain_per_iteration:.2f} s per pretraining iteration")
+    parts.append(f"{estimate.learn_per_iteration:.2f} s per learning iteration")
+    lines = [
+        f"Estimated time on this machine: about {duration(estimate.total)} (measured "
+        f"{' and '.join(parts)} just now, in {estimate.measured_in:.0f} s; pretraining "
+        f"{duration(estimate.pretraining) if estimate.pretraining else 'none'}, learning "
+        f"{duration(estimate.learning)}, scoring {duration(estimate.scoring)}, pictures "
+        f"{duration(estimate.pictures)} allowed)"
+    ]
+    if estimate.total > TARGET_SECONDS:
+        advice = []
+        if threads > 1:
+            advice.append("`personalize --threads 1 demo ...` often helps under load")
+        advice.append("fewer iterations also shorten it (e.g. --pretrain-iterations 300 "
+                      "--iterations 200; the scores will be lower)")  # fmt: skip
+        why = f"the machine seems busy ({load}); " if busy else ""
+        lines.append(
+            f"That is over the demo's {duration(TARGET_SECONDS)}: {why}{'; '.join(advice)}."
+        )
+    return lines
+
+
 def _matrix(rows: list[list[float]]) -> list[list[float | None]]:
     return [[None if (v is None or math.isnan(v)) else float(v) for v in row] for row in rows]
 
@@ -102,15 +386,21 @@ def _step_table(
     r: dict[str, np.ndarray],
     source: str,
     source_scores: dict,
+    source_pretrained: dict,
     baselines: dict[str, dict],
+    caption: str = LEGEND,
 ) -> Table:
-    """Per-speaker PCK/FID after an experience, each beside its median/retrieval baselines."""
+    """Per-speaker PCK/FID after an experience, each beside its median/retrieval baselines.
+
+    Δ is the change since the speaker was learned; for the source speaker, since pretraining
+    (``source_pretrained``), so that forgetting the source shows as plainly as a target's.
+    """
     from rich import box
 
     table = Table(
         title=f"after experience {step + 1}/{len(names)} ({names[step]})",
         title_justify="left",
-        caption="median, retrieval: PCK of the speaker's baselines (personalize.baselines)",
+        caption=caption,
         caption_justify="left",
         box=box.SIMPLE_HEAD,
         pad_edge=False,
@@ -137,15 +427,17 @@ def _step_table(
             f"{fid:.1f}",
             "" if j == step else f"{df:+.1f}",
         )
+    dp = source_scores["pck"] - source_pretrained["pck"]
+    df = source_scores["fid"] - source_pretrained["fid"]
     table.add_row(
         f"[dim]{source}[/dim]",
         "source",
         f"[dim]{source_scores['pck']:.3f}[/dim]",
-        "",
+        f"[dim]{dp:+.3f}[/dim]",
         f"[dim]{base(source, 'median')}[/dim]",
         f"[dim]{base(source, 'retrieval')}[/dim]",
         f"[dim]{source_scores['fid']:.1f}[/dim]",
-        "",
+        f"[dim]{df:+.1f}[/dim]",
     )
     return table
 
@@ -204,6 +496,53 @@ def _pictures(agent: Any, corpus: Any, out: Path) -> dict[str, str]:
     return files
 
 
+def _write_speech(speaker: Any, out: Path) -> str:
+    """Write the first :data:`SPEECH_SECONDS` of ``speaker``'s first held-out clip as a wav
+    (16 kHz float), for the ``generate`` command of :func:`what_next`; return its name."""
+    import soundfile as sf
+
+    from personalize.data.audio import SAMPLE_RATE
+
+    wave = speaker.synthesize("test", 0, features=False).wave
+    name = f"speech_{speaker.name}.wav"
+    sf.write(out / name, wave[: round(SPEECH_SECONDS * SAMPLE_RATE)], SAMPLE_RATE, "FLOAT")
+    return name
+
+
+def what_next(out: str | Path, speaker: str, speech: str | None = None) -> list[str]:
+    """The commands to try on the demo's output, with its paths, ready to paste.
+
+    Args:
+        out: the demo's ``--out`` folder, as the user gave it.
+        speaker: the speaker to generate for (the demo's last).
+        speech: the speech clip's file name in ``out`` (None: ``SPEECH.wav``, a placeholder).
+
+    Returns:
+        The lines of the block: a heading, then one command per line with what it does.
+    """
+    out = Path(out)
+
+    def q(value: str | Path) -> str:
+        return shlex.quote(str(value))
+
+    agent, poses, gif = out / "agent", out / f"{speaker}.npz", out / f"{speaker}.gif"
+    audio = out / speech if speech else Path("SPEECH.wav")
+    commands = [
+        (f"personalize speakers {q(agent)}", "the speakers it knows, with their scores"),
+        (
+            f"personalize generate {q(agent)} --speaker {q(speaker)} --audio {q(audio)} "
+            f"--out {q(poses)}",
+            f"{speaker}'s gestures for a speech clip (any wav, flac, mp3 or ogg)",
+        ),
+        (f"personalize render {q(poses)} {q(gif)}", "draw them as an animation"),
+        (
+            f"personalize serve {q(agent)}",
+            'a live avatar in the browser (the serve extra: pip install -e ".[serve]")',
+        ),
+    ]
+    return ["What next:"] + [f"  {command}\n      {what}" for command, what in commands]
+
+
 def run_demo(
     out: str | Path,
     *,
@@ -217,6 +556,7 @@ def run_demo(
     overwrite: bool = False,
     console: Console | None = None,
     progress: bool = True,
+    estimate: bool = True,
 ) -> dict[str, Any]:
     """Run the demo and write its results to ``out``.
 
@@ -232,6 +572,9 @@ def run_demo(
         overwrite: replace an earlier demo in ``out``.
         console: where to print (default: a new rich console on stdout).
         progress: show progress bars.
+        estimate: print an estimate of the wall time before training, from a few iterations
+            timed on a throwaway model (:func:`estimate_demo`, a few seconds; the results are
+            the same without it).
 
     Returns:
         The content of ``scores.json``.
@@ -272,11 +615,15 @@ def run_demo(
     with console.status("synthesizing the corpus", spinner="dots"):
         corpus = synthetic.make_corpus(seed, **sizes)
     src = corpus.source
-    say(
-        f"corpus: seed {seed}, source {src.name} ({src.train.duration / 60:.0f} min), targets "
-        f"{', '.join(t.name for t in corpus.targets)} ({minutes:g} min each)"
-    )
-    say(f"{why}, {iterations} iterations per speaker")
+    tasks = []
+    for i, target in enumerate(corpus.targets):
+        try:
+            subset = target.train.subset(minutes=minutes, seed=seed + i)
+        except DataError as error:
+            raise DataError(f"{error}; use a smaller --minutes") from None
+        tasks.append(Task(target.name, subset, target.test))
+    names = [t.name for t in tasks]
+    m = len(tasks)
 
     out.mkdir(parents=True, exist_ok=True)
     keep = SOURCE_KEEP_INPUTS_MINUTES  # the product default: the source is not forgotten
@@ -290,6 +637,36 @@ def run_demo(
     )
     cached_at = cache_dir(preset, seed, pretrain_iterations)
     agent = load_source(cached_at, key) if cache else None
+
+    import torch
+
+    threads = torch.get_num_threads()
+    load, busy = _load_note(threads)
+    test_minutes = corpus.targets[0].test.duration / 60
+    source_plan = (
+        f"loaded from the cache {cached_at} (pretrained {pretrain_iterations} iterations)"
+        if agent is not None
+        else f"pretrain {pretrain_iterations} iterations ({preset} preset)"
+    )
+    say(
+        f"Plan: corpus seed {seed}: source {src.name} ({src.train.duration / 60:.0f} min), "
+        f"targets {', '.join(names)} ({minutes:g} min each, {test_minutes:.1f} min held out)"
+    )
+    say(f"  source model: {source_plan}")
+    say(f"  then learn {', '.join(names)} in order; {why}, {iterations} iterations per speaker")
+    say(f"  threads: {load}")
+    forecast: DemoEstimate | None = None
+    if estimate:
+        with console.status("timing a few training iterations", spinner="dots"):
+            forecast = estimate_demo(
+                corpus, tasks, strategy=name, iterations=iterations,
+                pretrain_iterations=pretrain_iterations, pretrained=agent is None,
+                preset=preset, seed=seed, keep_inputs_minutes=keep,
+            )  # fmt: skip
+        for line in _estimate_lines(forecast, threads, busy, load):
+            say(line)
+    planned = time.perf_counter()
+
     if agent is not None:
         say(f"source model: loaded from the cache {cached_at}")
         agent.save(agent_dir)
@@ -325,15 +702,6 @@ def run_demo(
         f"(its median pose: PCK {baselines[src.name]['median']['pck']:.3f})"
     )
 
-    tasks = []
-    for i, target in enumerate(corpus.targets):
-        try:
-            subset = target.train.subset(minutes=minutes, seed=seed + i)
-        except DataError as error:
-            raise DataError(f"{error}; use a smaller --minutes") from None
-        tasks.append(Task(target.name, subset, target.test))
-    names = [t.name for t in tasks]
-    m = len(tasks)
     source_rows: list[dict[str, float]] = []
     reports = []
     rows: list[dict[str, list[float]]] = []
@@ -350,7 +718,10 @@ def run_demo(
             f"{step.report.seconds:.0f} s (version {step.report.version})"
         )
         r = r_matrices(rows, m, ("pck", "fid"))
-        console.print(_step_table(step.index, names, r, src.name, source_rows[-1], baselines))
+        caption = LEGEND if step.index == 0 else LEGEND_SHORT
+        console.print(
+            _step_table(step.index, names, r, src.name, source_rows[-1], base, baselines, caption)
+        )
 
     def label(i: int, task: Task) -> str:
         return f"[{i + 1}/{m}] learning {task.name} ({name})"
@@ -403,7 +774,15 @@ def run_demo(
         say(f"pictures: {', '.join(result['pictures'].values())}")
     except PersonalizeError as error:  # e.g. matplotlib not installed
         say(f"pictures skipped: {error}")
+    speech = _write_speech(corpus.targets[-1], out)
+    result["speech"] = speech
     result["seconds"] = round(time.perf_counter() - start, 1)
+    if forecast is not None:
+        result["estimate"] = {
+            **{k: round(v, 3) for k, v in asdict(forecast).items()},
+            "total": round(forecast.total, 1),
+            "actual": round(time.perf_counter() - planned, 1),
+        }
     (out / "scores.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
 
     final = Table(title=f"continual summary ({name}, {m} speakers)", title_justify="left")
@@ -414,7 +793,15 @@ def run_demo(
             label, _fmt(summary[k]["average_final"]), _fmt(summary[k]["average_forgetting"])
         )
     console.print(final)
-    say(f"wrote {out}/ (agent/, scores.json, pictures) in {result['seconds']:.0f} s")
+    took = time.perf_counter() - planned
+    vs = f" (estimated about {duration(forecast.total)})" if forecast is not None else ""
+    say(
+        f"wrote {out}/ (agent/, scores.json, pictures, {speech}) in {result['seconds']:.0f} s; "
+        f"the plan took {duration(took)}{vs}"
+    )
+    say("")
+    for line in what_next(out, names[-1], speech):
+        say(line)
     return result
 
 

@@ -76,12 +76,23 @@ def demo(
             rich_help_panel=OUTPUT,
         ),
     ] = False,
+    estimate: Annotated[
+        bool,
+        typer.Option(
+            "--estimate/--no-estimate",
+            help="Before training, time a few iterations on a throwaway model (a few seconds) "
+            "and print the estimated wall time; the results are the same either way.",
+            rich_help_panel=OUTPUT,
+        ),
+    ] = True,
 ) -> None:
     """Run the main job on the embedded synthetic corpus.
 
-    Pretrains (or loads from the cache) a source model, learns the 4 target speakers one after
-    another from 2 minutes each, prints per-speaker PCK/FID after every step, and writes the
-    agent, scores.json (the R matrices), an animation and hand heat maps to --out.
+    Prints its plan and an estimate of its wall time on this machine, pretrains (or loads
+    from the cache) a source model, learns the 4 target speakers one after another from 2
+    minutes each, prints per-speaker PCK/FID after every step, writes the agent, scores.json
+    (the R matrices), an animation and hand heat maps to --out, and ends with the commands
+    to try next.
     """
     from personalize import demo as _demo  # torch: only when the demo runs
 
@@ -96,6 +107,7 @@ def demo(
         overwrite=overwrite,
         console=out,
         progress=bool(progress_label("demo")),
+        estimate=estimate,
     )
 
 
