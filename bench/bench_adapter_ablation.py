@@ -1,0 +1,224 @@
+"""What limits the ``adapter`` strategy (issue 16): variants measured per speaker and seed.
+
+An adapter speaker changes nothing shared, so its final score in the continual benchmark is its
+score right after it was learned from the source model. Each variant is therefore measured
+without the sequential protocol: for every target speaker and seed, a private copy of the
+source agent learns the speaker from ``target.train.subset(minutes=2, seed=seed)`` with
+``seed=seed`` and ``holdout=0`` (the benchmark's settings), and the speaker is scored on its
+test split as the benchmark scores it (:func:`personalize.continual.score_learned`). Recorded:
+held-out PCK and FID (and the other R metrics), learning seconds (one thread), adapter bytes
+and the bytes of the exported pack.
+
+The source and the rows for ``joint`` and the trivial baselines come from a benchmark run
+folder (``--bench``): ``personalize benchmark --out DIR`` for the synthetic corpus, or
+``bench/check_corpus.py bench --out DIR`` for the check corpus. Results are appended to a JSON
+file (``--json``), one record per (corpus, variant, target, seed); a rerun skips the records it
+already holds, so a long sweep can be stopped and resumed. Usage::
+
+    python bench/bench_adapter_ablation.py run --corpus synthetic \\
+        --bench runs/ablation/synth-bench --variants default,shift-all \\
+        --targets oliver,maher --seeds 0 --json runs/ablation/a.json
+    python bench/bench_adapter_ablation.py table --json runs/ablation/a.json \\
+        --bench synthetic=runs/ablation/synth-bench --bench check=runs/ablation/check-bench
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from personalize import Agent, synthetic  # noqa: E402
+from personalize.continual import Task, score_learned  # noqa: E402
+
+DECODER = ["decoder.0", "decoder.1", "decoder.2", "decoder.3"]
+HEAD = [*DECODER, "output", "cluster"]
+"""The default LoRA blocks before issue 16."""
+AFTER_ENCODER = ["fuse", "unet", *HEAD]
+"""Every block after the audio encoder (the encoder's features can still be cached)."""
+
+VARIANTS: dict[str, dict] = {
+    "default": {},
+    "shift-head": {"shifts": HEAD},
+    "shift-all": {"shifts": AFTER_ENCODER},
+    "shift-enc": {"shifts": ["encoder", *AFTER_ENCODER]},
+    "lora-all": {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER},
+    "shift-all-r8": {"shifts": AFTER_ENCODER, "rank": 8},
+    "shift-all-r16": {"shifts": AFTER_ENCODER, "rank": 16},
+    "shift-all-cos": {"shifts": AFTER_ENCODER, "schedule": "cosine"},
+    "shift-all-cos-lr6": {"shifts": AFTER_ENCODER, "schedule": "cosine", "lr": 6e-3},
+    "shift-all-450": {"shifts": AFTER_ENCODER, "iterations": 450, "schedule": "cosine"},
+    "default-cos": {"schedule": "cosine"},
+    "r16": {"rank": 16},
+}
+"""Adapter settings of each variant (on top of ``AdapterConfig``'s defaults)."""
+
+METRICS = ("pck", "fid", "bc", "diversity", "grounding_pck")
+PF = ("pck", "fid")
+
+
+def load_corpus(name: str, seed: int = 0) -> synthetic.Corpus:
+    """The default synthetic corpus or the check corpus of ``bench/check_corpus.py``."""
+    if name == "synthetic":
+        return synthetic.make_corpus(seed=seed)
+    from check_corpus import make_check_corpus
+
+    return make_check_corpus(seed)
+
+
+def learn_one(source: Agent, target, seed: int, settings: dict) -> dict:
+    """Learn one target from a private copy of ``source``; its held-out scores and costs."""
+    agent = copy.deepcopy(source)
+    agent.path = None
+    subset = target.train.subset(minutes=2, seed=seed)
+    report = agent.learn_speaker(
+        target.name, subset, strategy="adapter", seed=seed, holdout=0.0, **settings
+    )
+    row, _ = score_learned(agent, [Task(target.name, subset, target.test)], 1)
+    with tempfile.TemporaryDirectory() as tmp:
+        pack = agent.export_speaker(target.name, Path(tmp) / "pack.safetensors")
+        pack_bytes = pack.stat().st_size
+    return {
+        **{k: float(row[k][0]) for k in METRICS if k in row},
+        "seconds": report.seconds,
+        "adapter_bytes": agent.registry.get(target.name).adapter_bytes,
+        "pack_bytes": pack_bytes,
+        "config": report.config,
+    }
+
+
+def _load(path: Path) -> list[dict]:
+    return json.loads(path.read_text()) if path.is_file() else []
+
+
+def run(args) -> None:
+    out = Path(args.json)
+    records = _load(out)
+    done = {(r["corpus"], r["variant"], r["speaker"], r["seed"]) for r in records}
+    corpus = load_corpus(args.corpus)
+    source = Agent.load(Path(args.bench) / "source", device="cpu")
+    source.path = None
+    names = args.targets.split(",") if args.targets else [t.name for t in corpus.targets]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    for seed in seeds:
+        for variant in args.variants.split(","):
+            for name in names:
+                key = (args.corpus, variant, name, seed)
+                if key in done:
+                    continue
+                start = time.perf_counter()
+                result = learn_one(source, corpus.speaker(name), seed, VARIANTS[variant])
+                record = {"corpus": args.corpus, "variant": variant, "speaker": name,
+                          "seed": seed, **result}  # fmt: skip
+                records = _load(out) + [record]  # re-read: another process may append too
+                out.write_text(json.dumps(records, indent=1))
+                print(
+                    f"{args.corpus} {variant:18s} {name:10s} seed {seed}: pck {result['pck']:.3f} "
+                    f"fid {result['fid']:6.1f} learn {result['seconds']:5.1f} s "
+                    f"pack {result['pack_bytes'] / 1000:.1f} KB "
+                    f"({time.perf_counter() - start:.0f} s)",
+                    flush=True,
+                )
+
+
+def _bench_rows(folder: Path, speakers: list[str], seeds: list[int]) -> dict[str, dict]:
+    """Per seed, the mean over ``speakers`` of final PCK/FID of joint and the baselines."""
+    rows: dict[str, dict[int, dict[str, float]]] = {}
+    for seed in seeds:
+        cell = folder / "cells" / "joint" / f"seed{seed}.json"
+        if cell.is_file():
+            c = json.loads(cell.read_text())
+            idx = [c["speakers"].index(s) for s in speakers]
+            final = {k: float(np.mean(np.array(c["R"][k])[-1][idx])) for k in ("pck", "fid")}
+            rows.setdefault("joint", {})[seed] = final
+        base = folder / "baselines" / f"seed{seed}.json"
+        if base.is_file():
+            b = json.loads(base.read_text())["scores"]
+            for kind in ("median", "retrieval", "source"):
+                vals = {
+                    k: float(np.mean([b[s][kind][k] for s in speakers])) for k in ("pck", "fid")
+                }
+                rows.setdefault(f"*{kind}*", {})[seed] = vals
+    return rows
+
+
+def _fmt(values: list[float], digits: int) -> str:
+    if not values:
+        return "—"
+    sd = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{np.mean(values):.{digits}f} ± {sd:.{digits}f}"
+
+
+def table(args) -> None:
+    records = _load(Path(args.json))
+    benches = dict(b.split("=", 1) for b in args.bench or [])
+    summary = {}
+    for corpus in sorted({r["corpus"] for r in records}):
+        rs = [r for r in records if r["corpus"] == corpus]
+        variants = list(dict.fromkeys(r["variant"] for r in rs))
+        speakers = sorted({r["speaker"] for r in rs})
+        seeds = sorted({r["seed"] for r in rs})
+        print(f"\n{corpus}: speakers {', '.join(speakers)}; seeds {seeds}")
+        print("| variant | n | final PCK | final FID | learn s | pack KB | per speaker PCK |")
+        print("|---|---|---|---|---|---|---|")
+        for v in variants:
+            vr = [r for r in rs if r["variant"] == v]
+            # Per seed: the mean over the speakers this variant has for that seed (only seeds
+            # with every speaker count, so that variants are compared on the same speakers).
+            per_seed = {}
+            for seed in seeds:
+                sr = [r for r in vr if r["seed"] == seed]
+                if {r["speaker"] for r in sr} == set(speakers):
+                    per_seed[seed] = sr
+            pck = [float(np.mean([r["pck"] for r in sr])) for sr in per_seed.values()]
+            fid = [float(np.mean([r["fid"] for r in sr])) for sr in per_seed.values()]
+            secs = [r["seconds"] for r in vr]
+            pack = max(r["pack_bytes"] for r in vr) / 1000
+            by_spk = " / ".join(
+                f"{np.mean([r['pck'] for r in vr if r['speaker'] == s]):.3f}" for s in speakers
+            )
+            cost = f"{np.mean(secs):.0f} (max {max(secs):.0f})"
+            print(f"| {v} | {len(per_seed)} | {_fmt(pck, 3)} | {_fmt(fid, 1)} | {cost} | "
+                  f"{pack:.1f} | {by_spk} |")  # fmt: skip
+            summary.setdefault(corpus, {})[v] = {
+                "pck": pck, "fid": fid, "seconds": secs, "pack_kb": pack, "seeds": list(per_seed)
+            }  # fmt: skip
+        if corpus in benches:
+            for name, by_seed in _bench_rows(Path(benches[corpus]), speakers, seeds).items():
+                pck = [by_seed[s]["pck"] for s in seeds if s in by_seed]
+                fid = [by_seed[s]["fid"] for s in seeds if s in by_seed]
+                print(f"| {name} | {len(pck)} | {_fmt(pck, 3)} | {_fmt(fid, 1)} | | | |")
+                summary.setdefault(corpus, {})[name] = {"pck": pck, "fid": fid}
+    if args.summary:
+        Path(args.summary).write_text(json.dumps(summary, indent=1))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="what", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--corpus", choices=("synthetic", "check"), required=True)
+    r.add_argument("--bench", required=True, help="benchmark run folder holding source/")
+    r.add_argument("--variants", default="default")
+    r.add_argument("--targets", default="", help="comma-separated names (default: all)")
+    r.add_argument("--seeds", default="0")
+    r.add_argument("--json", required=True)
+    t = sub.add_parser("table")
+    t.add_argument("--json", required=True)
+    t.add_argument("--bench", action="append", help="CORPUS=DIR: joint and baselines from DIR")
+    t.add_argument("--summary", default=None, help="write the table's numbers as JSON")
+    args = parser.parse_args()
+    {"run": run, "table": table}[args.what](args)
+
+
+if __name__ == "__main__":
+    main()
