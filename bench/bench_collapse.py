@@ -6,7 +6,7 @@ checkpoints on the speaker's held-out clips *and on its own 2 training minutes*.
 diversity ratio is low on the training windows too tells underfitting (the generator has not
 yet learned the gestures it was shown) from a generalization limit (it has, but cannot tell
 from new speech which gesture comes). Each ``--variant`` overrides strategy settings
-(``name:key=value,key=value``), e.g. ``adv1:adv_weight=1.0``.
+(``name:key=value;key=value``, values in JSON), e.g. ``adv1:adv_weight=1.0``.
 
 Usage::
 
@@ -66,7 +66,7 @@ class SplitCheckpoints(LoopPlugin):
 def parse_variant(text: str) -> tuple[str, dict]:
     name, _, rest = text.partition(":")
     settings = {}
-    for item in filter(None, rest.split(",")):
+    for item in filter(None, rest.split(";")):
         key, _, value = item.partition("=")
         settings[key] = json.loads(value)
     return name, settings
@@ -74,7 +74,7 @@ def parse_variant(text: str) -> tuple[str, dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--speaker", default="oliver")
+    parser.add_argument("--speaker", default="oliver", help="target speakers, comma-separated")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--strategy", default="cdiffgan")
     parser.add_argument("--checkpoints", default="300,600,1200,2400")
@@ -83,32 +83,39 @@ def main() -> None:
     args = parser.parse_args()
     at = [int(x) for x in args.checkpoints.split(",")]
     corpus = synthetic.make_corpus(seed=0)
-    target = next(t for t in corpus.targets if t.name == args.speaker)
-    train = target.train.subset(minutes=2, seed=args.seed)
-    base = baseline_scores(train, target.test, default_source(seed=0, verbose=False).stats)
-    for name, scores in base.items():
-        print(json.dumps({"baseline": name, **{k: scores.get(k) for k in KEYS}}))
-    points = []
-    for text in args.variant or ["default:"]:
-        name, settings = parse_variant(text)
-        agent = default_source(seed=0, verbose=False)
-        plugin = SplitCheckpoints(at, {"test": target.test, "train": train}, agent.stats, name)
-        start = time.perf_counter()
-        agent.learn_speaker(
-            target.name,
-            train,
-            strategy=args.strategy,
-            holdout=0.0,
-            seed=args.seed,
-            plugins=[plugin],
-            **{"iterations": max(at), **settings},
-        )
-        print(f"# {name}: {time.perf_counter() - start:.0f} s", flush=True)
-        points += plugin.points
-    print(f"\n{'variant':>12} {'it':>5} {'split':>5} " + " ".join(f"{k:>13}" for k in KEYS))
+    variants = [parse_variant(text) for text in args.variant or ["default:"]]
+    source = default_source(seed=0, verbose=False)
+    base, points = {}, []
+    for speaker in args.speaker.split(","):
+        target = next(t for t in corpus.targets if t.name == speaker)
+        train = target.train.subset(minutes=2, seed=args.seed)
+        base[speaker] = baseline_scores(train, target.test, source.stats, source=source)
+        for name, scores in base[speaker].items():
+            print(
+                json.dumps(
+                    {"speaker": speaker, "baseline": name, **{k: scores.get(k) for k in KEYS}}
+                )
+            )
+        for name, settings in variants:
+            agent = default_source(seed=0, verbose=False)
+            plugin = SplitCheckpoints(at, {"test": target.test, "train": train}, agent.stats, name)
+            start = time.perf_counter()
+            agent.learn_speaker(
+                target.name,
+                train,
+                strategy=args.strategy,
+                holdout=0.0,
+                seed=args.seed,
+                plugins=[plugin],
+                **{"iterations": max(at), **settings},
+            )
+            print(f"# {speaker} {name}: {time.perf_counter() - start:.0f} s", flush=True)
+            points += [{"speaker": speaker, **p} for p in plugin.points]
+    head = f"{'speaker':>10} {'variant':>14} {'it':>5} {'split':>5} "
+    print("\n" + head + " ".join(f"{k:>13}" for k in KEYS))
     for p in points:
         print(
-            f"{p['variant']:>12} {p['iterations']:>5} {p['split']:>5} "
+            f"{p['speaker']:>10} {p['variant']:>14} {p['iterations']:>5} {p['split']:>5} "
             + " ".join(f"{p[k]:>13.3f}" for k in KEYS)
         )
     if args.out:
