@@ -115,7 +115,9 @@ def arm_poses(joints: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]
     The synthetic skeleton puts the shoulders at (∓167, 0) with fixed bone lengths; the angles
     of the real upper arm, forearm and hand (root to the middle finger's base) are kept, and the
     forearm's length relative to the skeleton's gives the reach. Values are clipped to what
-    ``synthetic.animate`` allows.
+    ``synthetic.animate`` allows. The middle finger's base sits 5 units off the skeleton's hand
+    axis (58 along it), so on a synthetic pose the wrist flexion comes out 4.9° high: kept
+    as it is (the check corpus of version 1 was made with it).
     """
     poses = []
     for side, s, e, w, h in _ARMS:
