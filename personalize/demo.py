@@ -737,6 +737,10 @@ def run_demo(
         on_step=show,
     )
     r = run.R
+    with console.status("storing every speaker's final scores", spinner="dots"):
+        # `personalize speakers` then shows the scores after the last experience (with when
+        # they were measured), not the source's from pretraining time.
+        agent.rescore({src.name: src.test, **{t.name: t.test for t in tasks}})
     summary = {
         k: {
             "average_final": metrics.average_final(r[k]),

@@ -87,6 +87,21 @@ def test_the_estimate_does_not_change_the_results(estimated, unestimated):
             assert np.array_equal(np.asarray(tensor), np.asarray(agent_b.memory[name].tensors[key]))
 
 
+def test_the_agent_holds_every_speakers_final_scores(estimated):
+    """`personalize speakers` shows the scores after the last experience, not learning time's."""
+    from personalize import Agent
+
+    out, result, _ = estimated
+    agent = Agent.load(out / "agent")
+    records = {s.name: s for s in agent.speakers}
+    source = result["source"]["after_each_experience"][-1]
+    src = records[result["source"]["name"]]
+    assert src.scored_at is not None and src.metrics["pck"] == pytest.approx(source["pck"])
+    for j, name in enumerate(result["speakers"]):
+        assert records[name].scored_at is not None
+        assert records[name].metrics["pck"] == pytest.approx(result["R"]["pck"][-1][j])
+
+
 def test_the_estimate_puts_back_every_global_random_state():
     torch.manual_seed(1)
     np.random.seed(1)
