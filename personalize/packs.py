@@ -37,6 +37,11 @@ from personalize.storage import atomic_write
 CARD_KEY = "personalize.card"
 """The safetensors metadata key holding the card's JSON."""
 
+PACK_FORMAT_VERSION = 2
+"""Newest pack format this library reads and writes. 1: LoRA deltas and the style row (every
+pack before issue 16); 2: also shift deltas (``shift.*`` tensors: biases and norm scales).
+A pack without shift deltas is still written as version 1, so older libraries read it."""
+
 
 class SpeakerCard(BaseModel):
     """The JSON card of a speaker pack."""
@@ -44,7 +49,7 @@ class SpeakerCard(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     format: str = "personalize-speaker-pack"
-    format_version: int = 1
+    format_version: int = Field(1, ge=1)
     speaker: str
     base_fingerprint: str
     rank: int
@@ -61,6 +66,7 @@ class SpeakerCard(BaseModel):
 def card_for(record: SpeakerRecord, adapter: SpeakerAdapter, fingerprint: str) -> SpeakerCard:
     """The card of an adapter speaker, from its registry record and adapter."""
     return SpeakerCard(
+        format_version=2 if adapter.shift_targets else 1,
         speaker=record.name,
         base_fingerprint=fingerprint,
         rank=adapter.rank,
@@ -106,6 +112,11 @@ def read_pack(path: str | Path) -> tuple[SpeakerCard, dict[str, torch.Tensor]]:
         card = SpeakerCard.model_validate_json(meta[CARD_KEY])
     except ValueError as err:
         raise AgentStorageError(f"{path} has an invalid speaker card: {err}") from None
+    if card.format_version > PACK_FORMAT_VERSION:
+        raise AgentStorageError(
+            f"{path} is a version {card.format_version} speaker pack; this library reads "
+            f"versions 1 to {PACK_FORMAT_VERSION}: upgrade personalize to import it"
+        )
     return card, tensors
 
 

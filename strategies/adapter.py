@@ -18,13 +18,20 @@ also makes parallel learning of many speakers give exactly the sequential result
 from __future__ import annotations
 
 import copy
+import math
+from typing import Literal
 
 from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from personalize.strategies.registry import register
 from pydantic import Field
 
-from personalize.model.adapters import DEFAULT_BLOCKS, AdaptedGenerator, SpeakerAdapter
-from personalize.training import MAX_WEIGHT, Iterations, LearningRate, Weight
+from personalize.model.adapters import (
+    DEFAULT_BLOCKS,
+    DEFAULT_SHIFTS,
+    AdaptedGenerator,
+    SpeakerAdapter,
+)
+from personalize.training import MAX_WEIGHT, GanLoop, Iterations, LearningRate, LoopPlugin, Weight
 
 
 class AdapterConfig(StrategyConfig):
@@ -42,6 +49,28 @@ class AdapterConfig(StrategyConfig):
     oliver (2 min): held-out PCK 0.78 after 300 iterations at 3e-3, 0.45 at 1e-3 (which needs
     600 to reach 0.76); rank 2, 4 and 8 are within 0.015 of each other."""
     id_weight: Weight = 1.0
+    shifts: list[str] = Field(default_factory=lambda: list(DEFAULT_SHIFTS))
+    """Generator blocks whose biases and GroupNorm scales/offsets get full shift deltas (a
+    FiLM-style per-channel scale and shift of their features); empty: a LoRA-only adapter."""
+    schedule: Literal["constant", "cosine"] = "constant"
+    """Learning rate over the run: constant, or cosine decay from ``lr`` to 0 (the adapter's
+    generator steps only; the throw-away critics keep ``lr``)."""
+
+
+def _touches_encoder(blocks: list[str]) -> bool:
+    return any(b == "encoder" or b.startswith("encoder.") for b in blocks)
+
+
+class CosineLR(LoopPlugin):
+    """Sets the generator optimizer's step size to ``lr · (1 + cos(π · i / n)) / 2``."""
+
+    def __init__(self, lr: float):
+        self.lr = lr
+
+    def before_iteration(self, loop: GanLoop) -> None:
+        frac = loop.iteration / max(1, loop.total)
+        for group in loop.g_opt.param_groups:
+            group["lr"] = self.lr * 0.5 * (1.0 + math.cos(math.pi * frac))
 
 
 @register
@@ -60,19 +89,22 @@ class Adapter(Strategy):
             self.config.blocks,
             self.config.alpha,
             seed=self.config.seed,
+            shifts=self.config.shifts,
         ).to(ctx.device)
         critics = copy.deepcopy(
             (ctx.model.discriminator.state_dict(), ctx.model.style_encoder.state_dict())
         )
         bank = ctx.new_bank()
-        if not any(b == "encoder" or b.startswith("encoder.") for b in self.config.blocks):
+        if not _touches_encoder(self.config.blocks + self.config.shifts):
             bank.cache_audio_features(base)  # the shared encoder is frozen and not adapted
+        schedule = [CosineLR(self.config.lr)] if self.config.schedule == "cosine" else []
         try:
             loop = self.run_loop(
                 ctx,
                 lambda loop: bank.sample(self.config.batch_size, loop.sampler),
                 trainable=list(adapter.parameters()),
                 generator=AdaptedGenerator(base, adapter),
+                plugins=schedule,
             )
         finally:
             ctx.model.discriminator.load_state_dict(critics[0])

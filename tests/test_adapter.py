@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from personalize.errors import AgentStorageError, ConfigError
-from personalize.model.adapters import SpeakerAdapter, base_fingerprint
+from personalize.model.adapters import AdaptedGenerator, SpeakerAdapter, base_fingerprint
 
 FAST = dict(iterations=12)
 
@@ -124,3 +124,86 @@ def test_adapter_starts_as_the_identity(tiny_agent):
     params = dict(gen.named_parameters())
     for name in adapter.targets:
         assert torch.equal(merged[name], params[name])
+
+
+SHIFTS = ["encoder", "fuse", "unet", "cluster", "decoder.0", "decoder.3", "output"]
+
+
+def test_a_zero_adapter_with_shift_deltas_is_exactly_the_base_model(tiny_agent, tiny_corpus):
+    gen = tiny_agent.model.generator.eval()
+    adapter = SpeakerAdapter(gen, row=0, rank=4, shifts=SHIFTS)
+    assert any(n.startswith("encoder.") for n in adapter.shift_targets)
+    assert any(".norm." in n for n in adapter.shift_targets)  # GroupNorm scale and shift
+    merged = adapter.merged(gen)
+    params = dict(gen.named_parameters())
+    for name in adapter.targets + adapter.shift_targets:
+        assert torch.equal(merged[name], params[name]), name
+    window = gen.config.audio_window
+    audio = torch.from_numpy(np.array(_audio(tiny_corpus)[:window])[None])
+    speaker = torch.zeros(1, dtype=torch.long)
+    with torch.no_grad():
+        base, _ = gen(audio, speaker)
+        adapted, _ = AdaptedGenerator(gen, adapter)(audio, speaker)
+    assert torch.equal(base, adapted)
+
+
+def test_shift_deltas_leave_old_speakers_bit_identical_and_travel_in_packs(
+    tiny_agent, tiny_agent_session, tiny_corpus, tmp_path
+):
+    from personalize import Agent, packs
+
+    t0, t1 = tiny_corpus.targets[:2]
+    # A LoRA-only adapter, as every adapter was before issue 16.
+    tiny_agent.learn_speaker(t0.name, t0.train.subset(minutes=1), strategy="adapter",
+                             shifts=[], **FAST)  # fmt: skip
+    features = _audio(tiny_corpus)
+    earlier = [s.name for s in tiny_agent.speakers]
+    before = {n: tiny_agent.generate(features=features, speaker=n) for n in earlier}
+    tiny_agent.learn_speaker(t1.name, t1.train.subset(minutes=1), strategy="adapter",
+                             shifts=SHIFTS, schedule="cosine", **FAST)  # fmt: skip
+    for name in earlier:
+        assert np.array_equal(tiny_agent.generate(features=features, speaker=name), before[name])
+    adapter = tiny_agent.adapters[t1.name]
+    assert any(float(v.abs().sum()) > 0 for v in adapter.shift.values())  # they were learned
+    assert not tiny_agent.adapters[t0.name].shift_targets
+    # Both kinds of pack round-trip; the card says which format it is.
+    fresh = copy.deepcopy(tiny_agent_session)
+    for t, version in ((t0, 1), (t1, 2)):
+        pack = tiny_agent.export_speaker(t.name, tmp_path / f"{t.name}.safetensors")
+        card, tensors = packs.read_pack(pack)
+        assert card.format_version == version
+        assert any(k.startswith("shift.") for k in tensors) == (version == 2)
+        fresh.import_speaker(pack)
+        assert np.array_equal(
+            fresh.generate(features=features, speaker=t.name),
+            tiny_agent.generate(features=features, speaker=t.name),
+        )
+    tiny_agent.save(tmp_path / "agent")
+    again = Agent.load(tmp_path / "agent", device="cpu")
+    for name in (t0.name, t1.name):
+        assert np.array_equal(
+            again.generate(features=features, speaker=name),
+            tiny_agent.generate(features=features, speaker=name),
+        )
+    # Blends mix the shifts too, exactly at the ends.
+    t2 = tiny_corpus.targets[2]
+    tiny_agent.learn_speaker(t2.name, t2.train.subset(minutes=1), strategy="adapter",
+                             shifts=SHIFTS, **FAST)  # fmt: skip
+    tiny_agent.blend_speakers("mix1", t1.name, t2.name, 0.0)
+    np.testing.assert_allclose(
+        tiny_agent.generate(features=features, speaker="mix1"),
+        tiny_agent.generate(features=features, speaker=t1.name),
+        atol=1e-3,
+    )
+    with pytest.raises(ConfigError, match="same shifted parameters"):
+        tiny_agent.blend_speakers("mix2", t0.name, t1.name, 0.5)
+
+
+def test_adapter_tensors_that_shift_unknown_parameters_are_refused(tiny_agent):
+    gen = tiny_agent.model.generator
+    tensors = SpeakerAdapter(gen, row=0, rank=4, shifts=["output"]).tensors()
+    tensors["shift.nowhere__bias"] = torch.zeros(3)
+    with pytest.raises(ConfigError, match="shift parameters the model lacks"):
+        SpeakerAdapter.from_tensors(gen, 0, tensors, 4, ["output"], 1.0)
+    with pytest.raises(ConfigError, match="no bias or norm parameter"):
+        SpeakerAdapter(gen, row=0, rank=4, shifts=["style"])

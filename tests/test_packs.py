@@ -147,3 +147,16 @@ def test_a_two_rank_torchrun_job_makes_the_same_packs(
     assert done.returncode == 0, done.stderr[-2000:]
     assert "merged 4 speakers" in done.stdout
     assert _registry(Agent.load(path, device="cpu")) == sequential
+
+
+def test_a_pack_of_a_newer_format_is_refused_with_its_version(tiny_agent, tmp_path):
+    from personalize import packs
+    from personalize.model.adapters import SpeakerAdapter
+
+    gen = tiny_agent.model.generator
+    adapter = SpeakerAdapter(gen, row=0, rank=2, shifts=["output"])
+    card = packs.SpeakerCard(speaker="x", base_fingerprint="f", rank=2, blocks=adapter.blocks,
+                             alpha=1.0, format_version=packs.PACK_FORMAT_VERSION + 1)  # fmt: skip
+    path = packs.write_pack(tmp_path / "new.safetensors", card, adapter)
+    with pytest.raises(AgentStorageError, match=f"version {packs.PACK_FORMAT_VERSION + 1} "):
+        packs.read_pack(path)

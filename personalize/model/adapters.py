@@ -2,9 +2,11 @@
 
 A :class:`SpeakerAdapter` holds, for one speaker, LoRA-style low-rank deltas
 ΔW = (α / r) · B A on the weights of chosen blocks (by default every decoder block, the output
-layer and the cluster classifier), plus the speaker's own style row. Generation applies them
-with :func:`torch.func.functional_call`, so the shared weights are never written: speakers
-learned this way cannot forget each other, by construction.
+layer and the cluster classifier), full *shift* deltas on the biases and GroupNorm scales and
+offsets of chosen blocks (a FiLM-style per-channel scale and shift of their features; none by
+default in adapters made before issue 16), plus the speaker's own style row. Generation applies
+them with :func:`torch.func.functional_call`, so the shared weights are never written:
+speakers learned this way cannot forget each other, by construction.
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ from torch.func import functional_call
 from personalize.errors import ConfigError
 
 DEFAULT_BLOCKS = ("decoder.0", "decoder.1", "decoder.2", "decoder.3", "output", "cluster")
+
+DEFAULT_SHIFTS: tuple[str, ...] = ()
+"""Blocks whose biases and norm affine parameters get shift deltas (see :func:`shifted_params`)."""
 
 _SHARED_EXCLUDE = ("style.", "latent.")
 """Per-speaker tables: not part of the shared base (they grow with every speaker)."""
@@ -52,6 +57,31 @@ def adapted_weights(generator: nn.Module, blocks: Sequence[str]) -> list[str]:
     return names
 
 
+def _shiftable(module: nn.Module, prefix: str = "") -> list[str]:
+    """Names of the conv/linear biases and GroupNorm affine parameters of ``module``."""
+    names = []
+    for sub, child in module.named_modules():
+        head = prefix + (sub + "." if sub else "")
+        if isinstance(child, (nn.Conv1d, nn.Conv2d, nn.Linear)) and child.bias is not None:
+            names.append(head + "bias")
+        elif isinstance(child, nn.GroupNorm) and child.affine:
+            names += [head + "weight", head + "bias"]
+    return names
+
+
+def shifted_params(generator: nn.Module, blocks: Sequence[str]) -> list[str]:
+    """Names of the biases and GroupNorm affine parameters inside ``blocks``.
+
+    A delta on a bias shifts a layer's output channels; a delta on a GroupNorm weight and bias
+    scales and shifts its normalized channels: together a FiLM-style per-channel modulation of
+    the block's features, at one number per channel (hundreds of bytes per block).
+    """
+    names = [n for block in blocks for n in _shiftable(generator.block(block), block + ".")]
+    if not names:
+        raise ConfigError(f"shift blocks {list(blocks)} hold no bias or norm parameter to shift")
+    return names
+
+
 class SpeakerAdapter(nn.Module):
     """One speaker's low-rank deltas and style row.
 
@@ -62,6 +92,8 @@ class SpeakerAdapter(nn.Module):
         blocks: generator blocks whose weights get deltas.
         alpha: scale of the deltas (ΔW = α / r · B A).
         seed: seeds the random initialization of the down-projections.
+        shifts: generator blocks whose biases and norm parameters get full shift deltas
+            (:func:`shifted_params`); empty (the default) for a LoRA-only adapter.
     """
 
     def __init__(
@@ -72,6 +104,7 @@ class SpeakerAdapter(nn.Module):
         blocks: Sequence[str] = DEFAULT_BLOCKS,
         alpha: float = 1.0,
         seed: int = 0,
+        shifts: Sequence[str] = DEFAULT_SHIFTS,
     ):
         super().__init__()
         if rank < 1:
@@ -97,6 +130,24 @@ class SpeakerAdapter(nn.Module):
             self.up[key] = nn.Parameter(weight.new_zeros(weight.shape[0], rank))
         style = params["style.weight"][self.row].detach().clone()
         self.style = nn.Parameter(style)
+        self.shift = nn.ParameterDict()
+        self.shift_targets: list[str] = []
+        if shifts:
+            self._add_shifts(generator, shifted_params(generator, shifts))
+
+    def _add_shifts(self, generator: nn.Module, names: Sequence[str]) -> None:
+        """Zero shift deltas on the named parameters: the adapter stays exactly the base."""
+        params = dict(generator.named_parameters())
+        overlap = sorted(set(names) & set(self.targets))
+        if overlap:
+            raise ConfigError(
+                f"parameters {overlap[:3]} would get both a low-rank and a shift delta"
+            )
+        for name in names:
+            if name in self.shift_targets:
+                continue
+            self.shift_targets.append(name)
+            self.shift[name.replace(".", "__")] = nn.Parameter(torch.zeros_like(params[name]))
 
     def delta(self, name: str, shape: torch.Size) -> torch.Tensor:
         """ΔW of one adapted weight, reshaped to the weight's shape."""
@@ -107,6 +158,8 @@ class SpeakerAdapter(nn.Module):
         """Replacement tensors for :func:`functional_call`: W + ΔW and the style row."""
         params = dict(generator.named_parameters())
         out = {name: params[name] + self.delta(name, params[name].shape) for name in self.targets}
+        for name in self.shift_targets:
+            out[name] = params[name] + self.shift[name.replace(".", "__")]
         table = params["style.weight"].detach()
         onehot = torch.zeros(table.shape[0], 1, device=table.device, dtype=table.dtype)
         onehot[self.row] = 1.0
@@ -122,6 +175,7 @@ class SpeakerAdapter(nn.Module):
         """The adapter as named tensors (for safetensors)."""
         out = {f"down.{k}": v.detach().cpu().contiguous() for k, v in self.down.items()}
         out.update({f"up.{k}": v.detach().cpu().contiguous() for k, v in self.up.items()})
+        out.update({f"shift.{k}": v.detach().cpu().contiguous() for k, v in self.shift.items()})
         out["style"] = self.style.detach().cpu().contiguous()
         return out
 
@@ -135,8 +189,20 @@ class SpeakerAdapter(nn.Module):
         blocks: Sequence[str],
         alpha: float,
     ) -> SpeakerAdapter:
-        """Rebuild an adapter saved with :meth:`tensors`, checking every shape."""
+        """Rebuild an adapter saved with :meth:`tensors`, checking every shape.
+
+        Which parameters carry shift deltas is read from the tensors' names (``shift.*``), so
+        adapters saved before shifts existed (none) and after load through the same call.
+        """
         adapter = cls(generator, row, rank, blocks, alpha)
+        shiftable = {n for n, _ in generator.named_parameters() if n.endswith((".bias", ".weight"))}
+        shifted = [
+            k.partition(".")[2].replace("__", ".") for k in tensors if k.startswith("shift.")
+        ]
+        unknown = [n for n in shifted if n not in shiftable or n in adapter.targets]
+        if unknown:
+            raise ConfigError(f"adapter tensors shift parameters the model lacks: {unknown[:3]}")
+        adapter._add_shifts(generator, shifted)
         expected = adapter.tensors()
         missing = sorted(set(expected) - set(tensors))
         extra = sorted(set(tensors) - set(expected))
@@ -158,6 +224,8 @@ class SpeakerAdapter(nn.Module):
         """The exact interpolation (1 − w)·self + w·other, as a rank-2r adapter at ``row``."""
         if self.targets != other.targets or self.alpha != other.alpha:
             raise ConfigError("only adapters of the same blocks and alpha can be blended")
+        if sorted(self.shift_targets) != sorted(other.shift_targets):
+            raise ConfigError("only adapters with the same shifted parameters can be blended")
         if self.rank != other.rank:
             raise ConfigError("only adapters of the same rank can be blended")
         mix = SpeakerAdapter.__new__(SpeakerAdapter)
@@ -172,6 +240,11 @@ class SpeakerAdapter(nn.Module):
                 torch.cat([2 * (1 - weight) * self.up[key], 2 * weight * other.up[key]], 1).detach()
             )
         mix.style = nn.Parameter(((1 - weight) * self.style + weight * other.style).detach())
+        # Shifts enter the parameters additively: their mix is exactly the shifts' mix.
+        mix.shift, mix.shift_targets = nn.ParameterDict(), list(self.shift_targets)
+        for key in self.shift:
+            mixed = (1 - weight) * self.shift[key] + weight * other.shift[key]
+            mix.shift[key] = nn.Parameter(mixed.detach())
         return mix
 
 
