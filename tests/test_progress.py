@@ -4,7 +4,27 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from personalize.progress import ProgressBar, _clock
+import pytest
+
+from personalize.errors import ConfigError
+from personalize.progress import (
+    DEFAULT_INTERVAL,
+    INTERVAL_ENV,
+    PlainProgress,
+    ProgressBar,
+    _clock,
+    progress_interval,
+)
+
+
+class FakeClock:
+    """A monotonic clock that moves only when told (no sleeping, no flakiness)."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
 
 
 def _loop(total: int):
@@ -48,3 +68,54 @@ def test_other_ranks_print_nothing(capsys):
 
 def test_clock():
     assert (_clock(5), _clock(75.2), _clock(3725)) == ("5s", "1m15s", "1h02m")
+
+
+def test_plain_progress_writes_one_line_per_interval_with_eta():
+    clock, lines = FakeClock(), []
+    progress = PlainProgress("extracting talk.mp4", 400, interval=30, unit="frame",
+                             clock=clock, write=lines.append)  # fmt: skip
+    for done in range(1, 401):
+        clock.now += 0.25  # 4 frames a second (exact in binary): 100 s in all
+        progress.update(done)
+    assert progress.finish() == "extracting talk.mp4: done, 400 frames in 1m40s"
+    assert lines == [
+        "extracting talk.mp4: frame 120/400, 30s elapsed, about 1m10s left",
+        "extracting talk.mp4: frame 240/400, 1m00s elapsed, about 40s left",
+        "extracting talk.mp4: frame 360/400, 1m30s elapsed, about 10s left",
+        "extracting talk.mp4: done, 400 frames in 1m40s",
+    ]
+
+
+def test_plain_progress_revised_or_unknown_total_and_info():
+    clock, lines = FakeClock(), []
+    progress = PlainProgress("x", None, interval=10, clock=clock, write=lines.append)
+    clock.now += 10
+    assert progress.update(5) == "x: iteration 5/?, 10s elapsed"  # no ETA without a total
+    clock.now += 10
+    assert progress.update(10, total=40, info="L_rec 0.250") == (
+        "x: iteration 10/40, 20s elapsed, about 1m00s left, L_rec 0.250"
+    )
+    clock.now += 5
+    assert progress.update(11) is None  # within the interval: nothing
+    assert len(lines) == 2
+
+
+def test_plain_progress_quiet_when_shorter_than_one_interval():
+    clock, lines = FakeClock(), []
+    progress = PlainProgress("quick", 3, interval=30, clock=clock, write=lines.append)
+    for done in (1, 2, 3):
+        clock.now += 1
+        progress.update(done)
+    assert progress.finish() is None and lines == []
+
+
+def test_progress_interval_from_the_environment(monkeypatch):
+    monkeypatch.delenv(INTERVAL_ENV, raising=False)
+    assert progress_interval() == DEFAULT_INTERVAL == 30.0
+    assert ProgressBar("x").interval == 30.0
+    monkeypatch.setenv(INTERVAL_ENV, "0.5")
+    assert progress_interval() == 0.5 and PlainProgress("x").interval == 0.5
+    for bad in ("soon", "-1", "inf"):
+        monkeypatch.setenv(INTERVAL_ENV, bad)
+        with pytest.raises(ConfigError, match=INTERVAL_ENV):
+            progress_interval()
