@@ -395,3 +395,43 @@ def test_street_saved_clip_loads_and_renders_over_video(street, tmp_path):
                             tmp_path / "over", max_side=320)  # fmt: skip
     pngs = sorted(out.glob("*.png"))
     assert len(pngs) == len(street.poses)
+
+
+# ----------------------------------------------------------------------------- progress in a log
+
+
+def test_extraction_progress_without_a_terminal_is_plain_lines(monkeypatch, capsys):
+    from personalize.cli.video import _progress
+    from personalize.progress import INTERVAL_ENV
+
+    monkeypatch.setenv(INTERVAL_ENV, "0")  # a line per frame (the default is one per 30 s)
+    shown, update = _progress("extracting talk.mp4", True)  # stderr is captured: no terminal
+    with shown:
+        for done in (1, 2, 3):
+            update(done, 3)
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(",")[0] for line in lines[:3]] == [
+        f"extracting talk.mp4: frame {k}/3" for k in (1, 2, 3)
+    ]
+    assert "elapsed, about" in lines[0] and "left" in lines[0]
+    assert lines[3].startswith("extracting talk.mp4: done, 3 frames in ") and len(lines) == 4
+    assert _progress("quiet", False)[1] is None  # --json: no progress at all
+
+
+def test_extract_command_in_a_log_writes_progress_lines(mediapipe_installed, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from personalize.cli import app
+    from personalize.progress import INTERVAL_ENV
+
+    if not STREET.is_file():
+        pytest.skip(f"video fixture not found at {STREET}")
+    monkeypatch.setenv(INTERVAL_ENV, "0")
+    result = CliRunner().invoke(
+        app, ["extract", str(STREET), "--out", str(tmp_path / "street"), "--landmarker", "pose"]
+    )
+    assert result.exit_code == 0, result.output
+    lines = result.stderr.splitlines()
+    assert any(line.startswith("extracting street.mp4: frame 1/") for line in lines), lines
+    assert any(line.startswith("extracting street.mp4: done, ") for line in lines), lines
+    assert (tmp_path / "street" / "street.npz").is_file()

@@ -11,6 +11,8 @@ leaves ``--out`` as it was.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -38,10 +40,29 @@ MaxGap = Annotated[
 ]
 
 
-def _progress(label: str, enabled: bool) -> tuple[Any, Any]:
-    """A rich progress bar on stderr and the ``progress(done, total)`` callback that moves it."""
+def _progress(label: str, enabled: bool) -> tuple[AbstractContextManager, Any]:
+    """Progress of one video and the ``progress(done, total)`` callback that moves it.
+
+    On a terminal, a transient rich bar on stderr; otherwise (a log file, CI) plain lines on
+    stderr, one per interval (:class:`personalize.progress.PlainProgress`: frames done of
+    expected, elapsed, time left; 30 s or ``$PERSONALIZE_PROGRESS_INTERVAL``), so a long
+    extraction is never silent. Disabled: a do-nothing context and no callback.
+    """
     if not enabled:
-        return None, None
+        return nullcontext(), None
+    if not err.is_terminal:
+        from personalize.progress import PlainProgress  # imports torch: only when needed
+
+        lines = PlainProgress(label, unit="frame")
+
+        @contextmanager
+        def plain() -> Iterator[None]:
+            lines.restart()
+            yield
+            lines.finish()
+
+        return plain(), lambda done, total: lines.update(done, max(total, done))
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -86,11 +107,8 @@ def extract_videos(
         raise ConfigError(f"several videos are named {', '.join(dupes)}; clip names must differ")
     results = []
     for video in videos:
-        bar, update = _progress(f"extracting {video.name}", show_progress and err.is_terminal)
-        if bar is None:
-            results.append(extract_video(video, max_gap_s=max_gap, landmarker=landmarker))
-            continue
-        with bar:
+        shown, update = _progress(f"extracting {video.name}", show_progress)
+        with shown:
             results.append(
                 extract_video(video, max_gap_s=max_gap, landmarker=landmarker, progress=update)
             )
