@@ -85,7 +85,7 @@ class PlainProgress:
         self.interval = progress_interval() if interval is None else float(interval)
         self.unit = unit
         self._clock = clock
-        self._write = write or _say
+        self._write = write or say
         self.restart()
 
     def restart(self) -> None:
@@ -112,9 +112,9 @@ class PlainProgress:
         done, total = self.done, self.total
         elapsed = now - self.start
         line = f"{self.label}: {self.unit} {done}/{total if total else '?'}"
-        line += f", {_clock(elapsed)} elapsed"
+        line += f", {duration(elapsed)} elapsed"
         if done and total and total >= done:
-            line += f", about {_clock(elapsed / done * (total - done))} left"
+            line += f", about {duration(elapsed / done * (total - done))} left"
         return f"{line}, {info}" if info else line
 
     def finish(self) -> str | None:
@@ -123,7 +123,7 @@ class PlainProgress:
             return None
         elapsed = self._clock() - self.start
         units = self.unit if self.done == 1 else f"{self.unit}s"
-        line = f"{self.label}: done, {self.done} {units} in {_clock(elapsed)}"
+        line = f"{self.label}: done, {self.done} {units} in {duration(elapsed)}"
         self._write(line)
         return line
 
@@ -201,7 +201,7 @@ class ProgressBar(LoopPlugin):
             bar.__exit__(type(error), error, error.__traceback__)
 
 
-def _say(line: str) -> None:
+def say(line: str) -> None:
     """One progress line on stderr, flushed (a log shows it at once)."""
     print(line, file=sys.stderr, flush=True)
 
@@ -211,7 +211,7 @@ def _stderr_is_terminal() -> bool:
     return Console(stderr=True).is_terminal
 
 
-def _clock(seconds: float) -> str:
+def duration(seconds: float) -> str:
     """``75.2`` → ``1m15s``; ``3725`` → ``1h02m``."""
     seconds = max(0, int(round(seconds)))
     if seconds < 60:

@@ -12,7 +12,7 @@ from personalize.progress import (
     INTERVAL_ENV,
     PlainProgress,
     ProgressBar,
-    _clock,
+    duration,
     progress_interval,
 )
 
@@ -66,8 +66,8 @@ def test_other_ranks_print_nothing(capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_clock():
-    assert (_clock(5), _clock(75.2), _clock(3725)) == ("5s", "1m15s", "1h02m")
+def test_duration():
+    assert (duration(5), duration(75.2), duration(3725)) == ("5s", "1m15s", "1h02m")
 
 
 def test_plain_progress_writes_one_line_per_interval_with_eta():
@@ -119,3 +119,18 @@ def test_progress_interval_from_the_environment(monkeypatch):
         monkeypatch.setenv(INTERVAL_ENV, bad)
         with pytest.raises(ConfigError, match=INTERVAL_ENV):
             progress_interval()
+
+
+def test_benchmark_cells_say_when_they_start_and_finish():
+    from personalize.benchmark.protocol import cell_lines
+
+    clock, lines = FakeClock(), []
+    with cell_lines("cdiffgan", 1, (2, 6), clock=clock, write=lines.append):
+        clock.now += 192.4
+    assert lines == [
+        "benchmark: cell cdiffgan seed 1 (2/6) started",
+        "benchmark: cell cdiffgan seed 1 (2/6) finished in 3m12s",
+    ]
+    with pytest.raises(RuntimeError), cell_lines("x", 0, (1, 1), write=lines.append):
+        raise RuntimeError("a failed cell")
+    assert lines[-1] == "benchmark: cell x seed 0 (1/1) started"  # its error says the rest

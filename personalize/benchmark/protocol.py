@@ -19,9 +19,11 @@ experience (the cell's agent directory commits every experience atomically).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -226,6 +228,32 @@ def _baselines(config: BenchmarkConfig, data: BenchmarkData, out: Path, seed: in
     return record
 
 
+@contextlib.contextmanager
+def cell_lines(
+    strategy: str,
+    seed: int,
+    position: tuple[int, int],
+    *,
+    clock: Callable[[], float] = time.monotonic,
+    write: Callable[[str], None] | None = None,
+) -> Iterator[None]:
+    """Plain lines on stderr as a cell starts and finishes, with its elapsed time.
+
+    So that a benchmark logged to a file says what it is doing between its loops' own
+    progress lines (:class:`personalize.progress.ProgressBar`), e.g. while a cell scores its
+    speakers. ``position`` is ``(k, n)``: the k-th of n cells (1-based). Nothing is written
+    when the cell fails (its error says why).
+    """
+    from personalize.progress import duration, say
+
+    write = write or say
+    name = f"benchmark: cell {strategy} seed {seed} ({position[0]}/{position[1]})"
+    write(f"{name} started")
+    start = clock()
+    yield
+    write(f"{name} finished in {duration(clock() - start)}")
+
+
 def run_cell(
     config: BenchmarkConfig,
     data: BenchmarkData,
@@ -357,40 +385,72 @@ _WORKER: dict = {}
 """Per worker process: the benchmark's config and data, loaded once by ``_init_worker``."""
 
 
-def _init_worker(config_json: str, threads: int) -> None:
+def _init_worker(config_json: str, threads: int, lines: bool = False, bars: bool = False) -> None:
     from personalize.threads import configure_threads
 
     configure_threads(threads)
     config = BenchmarkConfig.model_validate_json(config_json)
-    _WORKER.update(config=config, data=load_benchmark_data(config))
+    _WORKER.update(config=config, data=load_benchmark_data(config), lines=lines, bars=bars)
 
 
-def _cell_job(strategy: str, seed: int, out: str) -> dict:
-    return run_cell(_WORKER["config"], _WORKER["data"], strategy, seed, Path(out))
+def _cell_job(strategy: str, seed: int, out: str, position: tuple[int, int]) -> dict:
+    return _logged_cell(_WORKER["config"], _WORKER["data"], strategy, seed, Path(out),
+                        position, lines=_WORKER["lines"], bars=_WORKER["bars"])  # fmt: skip
+
+
+def _logged_cell(
+    config: BenchmarkConfig,
+    data: BenchmarkData,
+    strategy: str,
+    seed: int,
+    out: Path,
+    position: tuple[int, int],
+    *,
+    lines: bool,
+    bars: bool,
+) -> dict:
+    """:func:`run_cell` (its loops' progress when ``bars``), between :func:`cell_lines` when
+    ``lines`` and the cell is not finished on disk already (those load silently)."""
+    if not lines or (out / "cells" / strategy / f"seed{seed}.json").is_file():
+        return run_cell(config, data, strategy, seed, out, bars)
+    with cell_lines(strategy, seed, position):
+        return run_cell(config, data, strategy, seed, out, bars)
 
 
 def _run_cells_in_parallel(
     config: BenchmarkConfig, keys: list[tuple[str, int]], out: Path, workers: int, progress: bool
 ) -> dict[tuple[str, int], dict]:
-    """Run cells in ``workers`` processes, each with an equal share of the CPU threads."""
+    """Run cells in ``workers`` processes, each with an equal share of the CPU threads.
+
+    With ``progress``, every worker writes its cells' :func:`cell_lines` and, when stderr is
+    not a terminal (a log), its loops' plain progress lines; live bars of several processes
+    would overwrite each other on a terminal, so there they show none.
+    """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     threads = max(1, available_cores() // workers)
     done: dict[tuple[str, int], dict] = {}
+    from personalize.progress import _stderr_is_terminal, say
+
+    bars = progress and not _stderr_is_terminal()  # in a log: the loops' plain lines
     with ProcessPoolExecutor(
         workers,
         mp_context=mp.get_context("spawn"),
         initializer=_init_worker,
-        initargs=(config.model_dump_json(), threads),
+        initargs=(config.model_dump_json(), threads, progress, bars),
     ) as pool:
-        futures = {pool.submit(_cell_job, s, seed, str(out)): (s, seed) for s, seed in keys}
+        futures = {
+            pool.submit(_cell_job, s, seed, str(out), (k + 1, len(keys))): (s, seed)
+            for k, (s, seed) in enumerate(keys)
+        }
         try:
             for future in as_completed(futures):
                 key = futures[future]
                 done[key] = future.result()
                 if progress:
-                    print(f"finished {key[0]} seed {key[1]} ({len(done)}/{len(keys)})", flush=True)
+                    say(f"benchmark: {len(done)}/{len(keys)} cells finished "
+                         f"(last: {key[0]} seed {key[1]})")  # fmt: skip
         except BaseException:
             # A failed cell or an interrupt: start no more cells (finished ones stay on disk).
             pool.shutdown(wait=True, cancel_futures=True)
@@ -449,7 +509,12 @@ def run_benchmark(
     if workers > 1:
         by_cell = _run_cells_in_parallel(config, keys, out, workers, progress)
     else:
-        by_cell = {(s, seed): run_cell(config, data, s, seed, out, progress) for s, seed in keys}
+        by_cell = {
+            (s, seed): _logged_cell(
+                config, data, s, seed, out, (k + 1, len(keys)), lines=progress, bars=progress
+            )  # fmt: skip
+            for k, (s, seed) in enumerate(keys)
+        }
     cells = [by_cell[s, seed] for s in config.strategies for seed in config.seeds]
     result = {"config": current, "cells": cells, "seconds": time.perf_counter() - start,
               "baselines": baselines}  # fmt: skip

@@ -220,7 +220,8 @@ def benchmark(
     result = run_benchmark(
         config,
         out_dir,
-        progress=bool(progress_label("benchmark", not as_json)) and not finished_only,
+        # A bar on a terminal, plain lines in a log (stderr either way); none with --json.
+        progress=not as_json and not finished_only,
         finished_only=finished_only,
         workers=workers,
     )
