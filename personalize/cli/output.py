@@ -72,8 +72,13 @@ def human_bytes(n: int) -> str:
 
 
 def progress_label(label: str, enabled: bool = True) -> str | bool:
-    """A progress-bar label for the Agent's methods, or False when stdout is not a terminal."""
-    return label if enabled and out.is_terminal else False
+    """A progress label for the Agent's methods (False when ``enabled`` is False, e.g. --json).
+
+    Where stderr is a terminal the label heads a live bar; where it is a file or a CI log,
+    :class:`personalize.progress.ProgressBar` writes plain lines instead (issue 17), so a
+    redirected ``pretrain``, ``add-speaker`` or ``demo`` is not silent for many minutes.
+    """
+    return label if enabled else False
 
 
 @contextmanager
