@@ -46,21 +46,26 @@ HEAD = [*DECODER, "output", "cluster"]
 AFTER_ENCODER = ["fuse", "unet", *HEAD]
 """Every block after the audio encoder (the encoder's features can still be cached)."""
 
-VARIANTS: dict[str, dict] = {
-    "default": {},
+OLD_DEFAULT = {"blocks": HEAD, "shifts": [], "rank": 4}
+"""The adapter's settings before issue 16 (every variant starts from them)."""
+
+_VARIANTS: dict[str, dict] = {
+    "default": {},  # the default before issue 16
     "shift-head": {"shifts": HEAD},
     "shift-all": {"shifts": AFTER_ENCODER},
     "shift-enc": {"shifts": ["encoder", *AFTER_ENCODER]},
     "lora-all": {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER},
+    "lora-all-r2": {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2},  # issue 16's
     "shift-all-r8": {"shifts": AFTER_ENCODER, "rank": 8},
     "shift-all-r16": {"shifts": AFTER_ENCODER, "rank": 16},
     "shift-all-cos": {"shifts": AFTER_ENCODER, "schedule": "cosine"},
-    "shift-all-cos-lr6": {"shifts": AFTER_ENCODER, "schedule": "cosine", "lr": 6e-3},
     "shift-all-450": {"shifts": AFTER_ENCODER, "iterations": 450, "schedule": "cosine"},
     "default-cos": {"schedule": "cosine"},
     "r16": {"rank": 16},
 }
-"""Adapter settings of each variant (on top of ``AdapterConfig``'s defaults)."""
+VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
+"""Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
+defaults (``lora-all-r2`` is the default since issue 16)."""
 
 METRICS = ("pck", "fid", "bc", "diversity", "grounding_pck")
 PF = ("pck", "fid")
@@ -131,15 +136,19 @@ def run(args) -> None:
 
 
 def _bench_rows(folder: Path, speakers: list[str], seeds: list[int]) -> dict[str, dict]:
-    """Per seed, the mean over ``speakers`` of final PCK/FID of joint and the baselines."""
+    """Per seed, the mean over ``speakers`` of the final PCK/FID of every finished benchmark
+    cell of the folder (joint; adapter and cdiffgan where the run has them) and of the
+    baselines."""
     rows: dict[str, dict[int, dict[str, float]]] = {}
+    strategies = sorted(p.name for p in (folder / "cells").iterdir()) if folder.is_dir() else []
     for seed in seeds:
-        cell = folder / "cells" / "joint" / f"seed{seed}.json"
-        if cell.is_file():
-            c = json.loads(cell.read_text())
-            idx = [c["speakers"].index(s) for s in speakers]
-            final = {k: float(np.mean(np.array(c["R"][k])[-1][idx])) for k in ("pck", "fid")}
-            rows.setdefault("joint", {})[seed] = final
+        for strategy in strategies:
+            cell = folder / "cells" / strategy / f"seed{seed}.json"
+            if cell.is_file():
+                c = json.loads(cell.read_text())
+                idx = [c["speakers"].index(s) for s in speakers]
+                final = {k: float(np.mean(np.array(c["R"][k])[-1][idx])) for k in PF}
+                rows.setdefault(f"{strategy} (benchmark cell)", {})[seed] = final
         base = folder / "baselines" / f"seed{seed}.json"
         if base.is_file():
             b = json.loads(base.read_text())["scores"]
@@ -158,8 +167,23 @@ def _fmt(values: list[float], digits: int) -> str:
     return f"{np.mean(values):.{digits}f} ± {sd:.{digits}f}"
 
 
+def _mean_or_dash(values: list[float]) -> str:
+    return f"{np.mean(values):.3f}" if values else "—"
+
+
 def table(args) -> None:
-    records = _load(Path(args.json))
+    # Several files (comma-separated) may hold parts of a sweep; a key measured twice keeps
+    # its first record.
+    records, seen = [], set()
+    for path in args.json.split(","):
+        for r in _load(Path(path)):
+            key = (r["corpus"], r["variant"], r["speaker"], r["seed"])
+            if key not in seen:
+                seen.add(key)
+                records.append(r)
+    if args.variants:
+        keep = args.variants.split(",")
+        records = [r for r in records if r["variant"] in keep]
     benches = dict(b.split("=", 1) for b in args.bench or [])
     summary = {}
     for corpus in sorted({r["corpus"] for r in records}):
@@ -183,9 +207,8 @@ def table(args) -> None:
             fid = [float(np.mean([r["fid"] for r in sr])) for sr in per_seed.values()]
             secs = [r["seconds"] for r in vr]
             pack = max(r["pack_bytes"] for r in vr) / 1000
-            by_spk = " / ".join(
-                f"{np.mean([r['pck'] for r in vr if r['speaker'] == s]):.3f}" for s in speakers
-            )
+            by_spk = " / ".join(_mean_or_dash([r["pck"] for r in vr if r["speaker"] == s])
+                                for s in speakers)  # fmt: skip
             cost = f"{np.mean(secs):.0f} (max {max(secs):.0f})"
             print(f"| {v} | {len(per_seed)} | {_fmt(pck, 3)} | {_fmt(fid, 1)} | {cost} | "
                   f"{pack:.1f} | {by_spk} |")  # fmt: skip
@@ -213,7 +236,8 @@ def main() -> None:
     r.add_argument("--seeds", default="0")
     r.add_argument("--json", required=True)
     t = sub.add_parser("table")
-    t.add_argument("--json", required=True)
+    t.add_argument("--json", required=True, help="result files, comma-separated")
+    t.add_argument("--variants", default="", help="only these variants (default: all)")
     t.add_argument("--bench", action="append", help="CORPUS=DIR: joint and baselines from DIR")
     t.add_argument("--summary", default=None, help="write the table's numbers as JSON")
     args = parser.parse_args()
