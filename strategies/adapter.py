@@ -2,10 +2,12 @@
 
 The speaker is always known at generation time (``generate(audio, speaker=...)``), so a speaker
 need not live inside shared weights at all. This strategy freezes the whole shared generator and
-gives the new speaker LoRA-style deltas ΔW = (α/r)·B A on the decoder blocks, the output layer
-and the cluster classifier (``blocks``, ``rank``), plus its own style row. The agent applies the
-requested speaker's adapter when it generates. Nothing shared changes, so earlier speakers are
-bit-for-bit unaffected (zero forgetting by construction), and no old data is kept.
+gives the new speaker LoRA-style deltas ΔW = (α/r)·B A on the weights of every block after the
+audio encoder (``blocks``, ``rank``), per-channel shift deltas on those blocks' biases and
+GroupNorm scales (``shifts``, a FiLM-style modulation), plus its own style row (issue 16).
+The agent applies the requested speaker's adapter when it generates. Nothing shared changes,
+so earlier speakers are bit-for-bit unaffected (zero forgetting by construction), and no old
+data is kept.
 
 Training uses the DiffGAN output-domain-shift losses of SPEC 5 (L_shift = L_adv + L_rec, plus
 L_mix and L_id). Departures: L_diff (the grounding-shift term) is not used — it needs the
@@ -37,21 +39,27 @@ from personalize.training import MAX_WEIGHT, GanLoop, Iterations, LearningRate, 
 class AdapterConfig(StrategyConfig):
     """Settings of ``adapter`` (defaults chosen by bench/bench_adapter.py)."""
 
-    rank: int = Field(4, ge=1, le=256)
-    """Rank r of every low-rank delta (1 to 256)."""
+    rank: int = Field(2, ge=1, le=256)
+    """Rank r of every low-rank delta (1 to 256). 2 since issue 16 (4 before): with deltas on
+    every block after the encoder, rank 2 and 4 score alike (held-out PCK 0.613 / 0.534 and
+    0.617 / 0.530 on oliver / maher, seed 0, ``docs/strategies.md``) and rank 2 keeps a pack
+    under 100 KB (74 KB, against 123 KB)."""
     blocks: list[str] = Field(default_factory=lambda: list(DEFAULT_BLOCKS), min_length=1)
-    """Generator blocks that get deltas (at least one)."""
+    """Generator blocks that get low-rank deltas (at least one): by default every block after
+    the audio encoder (issue 16; the decoder, output and cluster blocks before)."""
     alpha: float = Field(1.0, gt=0, le=MAX_WEIGHT, allow_inf_nan=False)
     """Scale of the deltas, ΔW = α / r · B A (finite, > 0)."""
     iterations: Iterations = 300
     lr: LearningRate = 3e-3
     """Adapters start at zero and are small: a larger step than full fine-tuning. Measured on
-    oliver (2 min): held-out PCK 0.78 after 300 iterations at 3e-3, 0.45 at 1e-3 (which needs
-    600 to reach 0.76); rank 2, 4 and 8 are within 0.015 of each other."""
+    oliver (2 min, corpus version 1): held-out PCK 0.78 after 300 iterations at 3e-3, 0.45 at
+    1e-3 (which needs 600 to reach 0.76); rank 2, 4 and 8 are within 0.015 of each other."""
     id_weight: Weight = 1.0
     shifts: list[str] = Field(default_factory=lambda: list(DEFAULT_SHIFTS))
     """Generator blocks whose biases and GroupNorm scales/offsets get full shift deltas (a
-    FiLM-style per-channel scale and shift of their features); empty: a LoRA-only adapter."""
+    FiLM-style per-channel scale and shift of their features): by default the same blocks as
+    ``blocks``; empty gives a LoRA-only adapter (every adapter before issue 16). Shifting the
+    ``encoder`` is allowed but costs its cached features (about 3 times slower to learn)."""
     schedule: Literal["constant", "cosine"] = "constant"
     """Learning rate over the run: constant, or cosine decay from ``lr`` to 0 (the adapter's
     generator steps only; the throw-away critics keep ``lr``)."""

@@ -1,10 +1,11 @@
 """Per-speaker low-rank adapters on a frozen shared generator (the ``adapter`` strategy).
 
 A :class:`SpeakerAdapter` holds, for one speaker, LoRA-style low-rank deltas
-ΔW = (α / r) · B A on the weights of chosen blocks (by default every decoder block, the output
-layer and the cluster classifier), full *shift* deltas on the biases and GroupNorm scales and
-offsets of chosen blocks (a FiLM-style per-channel scale and shift of their features; none by
-default in adapters made before issue 16), plus the speaker's own style row. Generation applies
+ΔW = (α / r) · B A on the weights of chosen blocks, full *shift* deltas on the biases and
+GroupNorm scales and offsets of chosen blocks (a FiLM-style per-channel scale and shift of their
+features), plus the speaker's own style row. By default both cover every block after the audio
+encoder (fuse, U-Net, decoder, output layer, cluster classifier) at rank 2 (issue 16; before it,
+rank-4 deltas on the decoder, output and cluster blocks and no shifts). Generation applies
 them with :func:`torch.func.functional_call`, so the shared weights are never written:
 speakers learned this way cannot forget each other, by construction.
 """
@@ -20,10 +21,18 @@ from torch.func import functional_call
 
 from personalize.errors import ConfigError
 
-DEFAULT_BLOCKS = ("decoder.0", "decoder.1", "decoder.2", "decoder.3", "output", "cluster")
+DEFAULT_BLOCKS = (
+    "fuse", "unet", "decoder.0", "decoder.1", "decoder.2", "decoder.3", "output", "cluster",
+)  # fmt: skip
+"""Blocks whose weights get low-rank deltas: every block after the audio encoder (issue 16;
+before it, only the decoder, the output layer and the cluster classifier). The encoder stays
+as it is, so its features can be computed once per training window."""
 
-DEFAULT_SHIFTS: tuple[str, ...] = ()
-"""Blocks whose biases and norm affine parameters get shift deltas (see :func:`shifted_params`)."""
+HEAD_BLOCKS = ("decoder.0", "decoder.1", "decoder.2", "decoder.3", "output", "cluster")
+"""The default blocks before issue 16."""
+
+DEFAULT_SHIFTS: tuple[str, ...] = DEFAULT_BLOCKS
+"""Blocks whose biases and norm affine parameters get shift deltas (:func:`shifted_params`)."""
 
 _SHARED_EXCLUDE = ("style.", "latent.")
 """Per-speaker tables: not part of the shared base (they grow with every speaker)."""
@@ -100,7 +109,7 @@ class SpeakerAdapter(nn.Module):
         self,
         generator: nn.Module,
         row: int,
-        rank: int = 4,
+        rank: int = 2,
         blocks: Sequence[str] = DEFAULT_BLOCKS,
         alpha: float = 1.0,
         seed: int = 0,
@@ -194,7 +203,7 @@ class SpeakerAdapter(nn.Module):
         Which parameters carry shift deltas is read from the tensors' names (``shift.*``), so
         adapters saved before shifts existed (none) and after load through the same call.
         """
-        adapter = cls(generator, row, rank, blocks, alpha)
+        adapter = cls(generator, row, rank, blocks, alpha, shifts=())  # shifts: from the names
         shiftable = {n for n, _ in generator.named_parameters() if n.endswith((".bias", ".weight"))}
         shifted = [
             k.partition(".")[2].replace("__", ".") for k in tensors if k.startswith("shift.")
