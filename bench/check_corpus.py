@@ -25,7 +25,8 @@ features are the *unmapped* ones: use the experiences' features.
 
 This is a corpus for checking, built here in bench/, not a product default. Speakers: source
 ``almaram``; targets ``angelica``, ``conan``, ``seth``, ``shelly`` (four real speakers with
-pose modes, from the least to the most moving, one of them (seth) gesturing with one arm).
+pose modes: angelica and seth move least, conan and shelly most; seth moves his right wrist
+most).
 
 Usage::
 
