@@ -46,8 +46,11 @@ def default_source(seed: int = 0, iterations: int | None = None, verbose: bool =
             print(f"pretrained the source model in {time.perf_counter() - start:.0f} s")
         return agent
 
-    # Folders cached before the key was recorded have none: their name says what they hold.
-    agent, _ = cached_source(path, key, pretrain, device="cpu", unkeyed=True)
+    # A folder without a key file is pretrained again: one cached before the key was recorded
+    # can hold a model of older defaults (found in issue 11's session: a soft-mixture source
+    # from before the presets' hard mixture, loaded by bench_collapse.py), and its name alone
+    # does not say which.
+    agent, _ = cached_source(path, key, pretrain, device="cpu")
     return _detached(agent)
 
 
