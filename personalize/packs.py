@@ -158,11 +158,16 @@ def adapter_from_pack(
 def record_from_pack(
     card: SpeakerCard, name: str, row: int, adapter: SpeakerAdapter
 ) -> SpeakerRecord:
-    """The registry record of a pack's speaker imported as ``name`` at ``row``."""
+    """The registry record of a pack's speaker imported as ``name`` at ``row``.
+
+    ``learned_at`` is the import time; the card's scores were measured when the speaker was
+    learned in the exporting agent, so ``scored_at`` says that (``personalize speakers``).
+    """
     return SpeakerRecord(
         name=name, row=row, strategy="adapter", strategy_config=card.strategy_config,
         data_seconds=card.data_seconds, metrics=card.metrics, data_source=card.data_source,
         license=card.license, adapter_bytes=adapter.nbytes,
+        scored_at=card.learned_at or None,
     )  # fmt: skip
 
 

@@ -58,6 +58,8 @@ def test_a_pack_moves_a_speaker_between_agents_of_the_same_base(
     fresh = copy.deepcopy(tiny_agent_session)
     record = fresh.import_speaker(pack)
     assert record.license == "consented for tests"
+    # Its scores are the exporting agent's, measured when it learned the speaker.
+    assert record.scored == tiny_agent.registry.get(target.name).learned_at
     features = _audio(tiny_corpus, 1)
     assert np.array_equal(
         fresh.generate(features=features, speaker=target.name),
