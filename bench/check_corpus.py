@@ -55,7 +55,7 @@ from personalize.errors import DataError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import _detached  # noqa: E402
+from common import cached_pretrained  # noqa: E402
 
 STATS_PATH = (
     Path(__file__).resolve().parents[1] / ".." / "shared" / "reference" / "pats-stats"
@@ -252,7 +252,7 @@ def check_source(seed: int = 0, iterations: int | None = None, verbose: bool = T
     """The source model pretrained on the check corpus's source speaker, cached like
     ``bench/common.py``'s ``default_source`` (:mod:`personalize.source_cache`), under
     ``$PERSONALIZE_CACHE/check-source-v<G>.<C>-seed<N>-it<N>``. Returns a private copy."""
-    from personalize.source_cache import SourceKey, cache_root, cached_source
+    from personalize.source_cache import SourceKey, cache_root
 
     tag = "default" if iterations is None else str(iterations)
     version = f"v{synthetic.GENERATOR_VERSION}.{CHECK_VERSION}"
@@ -266,23 +266,9 @@ def check_source(seed: int = 0, iterations: int | None = None, verbose: bool = T
         keep_inputs_minutes=0,
     )  # fmt: skip
 
-    def pretrain() -> Agent:
-        corpus = make_check_corpus(seed)
-        start = time.perf_counter()
-        agent = Agent.pretrain(
-            corpus.source.train,
-            iterations=iterations,
-            seed=seed,
-            validation=corpus.source.test,
-            device="cpu",
-            keep_inputs_minutes=0,
-        )
-        if verbose:
-            print(f"pretrained the check source in {time.perf_counter() - start:.0f} s", flush=True)
-        return agent
-
-    agent, _ = cached_source(path, key, pretrain, device="cpu")
-    return _detached(agent)
+    return cached_pretrained(
+        path, key, lambda: make_check_corpus(seed), "the check source", verbose
+    )
 
 
 def check_benchmark_data(corpus: synthetic.Corpus):

@@ -31,25 +31,38 @@ def default_source(seed: int = 0, iterations: int | None = None, verbose: bool =
         keep_inputs_minutes=0,  # the benchmark's protocol
     )
 
+    return cached_pretrained(
+        path, key, lambda: synthetic.make_corpus(seed=seed), "the source model", verbose
+    )
+
+
+def cached_pretrained(
+    path: Path, key: SourceKey, make_corpus, label: str, verbose: bool = True
+) -> Agent:
+    """A private copy of the source agent cached at ``path`` for ``key``, pretrained on
+    ``make_corpus()``'s source (cpu, the key's iterations, seed and kept inputs) when absent.
+
+    A folder without a key file is pretrained again: one cached before the key was recorded
+    can hold a model of older defaults (found in issue 11's session: a soft-mixture source from
+    before the presets' hard mixture, loaded by bench_collapse.py), and its name alone does not
+    say which.
+    """
+
     def pretrain() -> Agent:
-        corpus = synthetic.make_corpus(seed=seed)
+        corpus = make_corpus()
         start = time.perf_counter()
         agent = Agent.pretrain(
             corpus.source.train,
-            iterations=iterations,
-            seed=seed,
+            iterations=key.iterations,
+            seed=key.seed,
             validation=corpus.source.test,
             device="cpu",
             keep_inputs_minutes=key.keep_inputs_minutes,
         )
         if verbose:
-            print(f"pretrained the source model in {time.perf_counter() - start:.0f} s")
+            print(f"pretrained {label} in {time.perf_counter() - start:.0f} s", flush=True)
         return agent
 
-    # A folder without a key file is pretrained again: one cached before the key was recorded
-    # can hold a model of older defaults (found in issue 11's session: a soft-mixture source
-    # from before the presets' hard mixture, loaded by bench_collapse.py), and its name alone
-    # does not say which.
     agent, _ = cached_source(path, key, pretrain, device="cpu")
     return _detached(agent)
 
