@@ -171,7 +171,8 @@ class WindowBank:
         self.modes: torch.Tensor | None = None
         self.audio_features: torch.Tensor | None = None
         self.weights: torch.Tensor | None = None
-        """Sampling weight of every window (None: uniform), e.g. set by
+        """Sampling weight of every window on the CPU (None: uniform), where the batch
+        sampler's generator draws, e.g. set by
         :class:`personalize.importance.AdversarialImportanceSampling`."""
         if keep_poses:
             z = stats.encode(windows.poses)
@@ -221,8 +222,7 @@ class WindowBank:
         proportion to :attr:`weights` when they are set."""
         if self.weights is None:
             return self.take(torch.randint(len(self), (n,), generator=generator))
-        weights = self.weights.detach().double().cpu()
-        return self.take(torch.multinomial(weights, n, True, generator=generator))
+        return self.take(torch.multinomial(self.weights, n, True, generator=generator))
 
     def all(self) -> Batch:
         """Every window, in order."""
