@@ -46,7 +46,8 @@ from personalize.streaming import LATENCY_PRESETS, GestureStream
 log = logging.getLogger(__name__)
 
 UPLOAD_SUFFIXES = {".wav", ".flac", ".ogg", ".mp3", ".m4a", ".webm", ".opus", ".aiff", ".aif"}
-"""File types ``POST /generate`` accepts (decoded by soundfile or librosa)."""
+"""File types ``POST /generate`` accepts (decoded by soundfile, else by audioread's installed
+decoders, as :func:`personalize.data.audio.load_waveform` does)."""
 
 
 def _page() -> str:
