@@ -48,6 +48,8 @@ AFTER_ENCODER = ["fuse", "unet", *HEAD]
 
 OLD_DEFAULT = {"blocks": HEAD, "shifts": [], "rank": 4}
 """The adapter's settings before issue 16 (every variant starts from them)."""
+NEW_DEFAULT = {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2}
+"""Issue 16's default (``lora-all-r2``), which the later variants change one setting of."""
 
 _VARIANTS: dict[str, dict] = {
     "default": {},  # the default before issue 16
@@ -55,12 +57,15 @@ _VARIANTS: dict[str, dict] = {
     "shift-all": {"shifts": AFTER_ENCODER},
     "shift-enc": {"shifts": ["encoder", *AFTER_ENCODER]},
     "lora-all": {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER},
-    "lora-all-r2": {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2},  # issue 16's
+    "lora-all-r2": NEW_DEFAULT,  # issue 16's
     "shift-all-r8": {"shifts": AFTER_ENCODER, "rank": 8},
     "shift-all-r16": {"shifts": AFTER_ENCODER, "rank": 16},
     "shift-all-cos": {"shifts": AFTER_ENCODER, "schedule": "cosine"},
     "shift-all-450": {"shifts": AFTER_ENCODER, "iterations": 450, "schedule": "cosine"},
     "default-cos": {"schedule": "cosine"},
+    "lora-all-r2-500": {**NEW_DEFAULT, "iterations": 500},
+    "lora-all-r2-500-cos": {**NEW_DEFAULT, "iterations": 500, "schedule": "cosine"},
+    "lora-all-r2-cos": {**NEW_DEFAULT, "schedule": "cosine"},
     "r16": {"rank": 16},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}

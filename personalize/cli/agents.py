@@ -368,32 +368,32 @@ def speakers(
             out.print(f"not re-scored: {name}: {why}", markup=False)
     from rich import box
 
+    # Title and legend are lines of their own: inside the table, rich widens the columns to
+    # their length (a long agent path made every row wrap at 80 columns).
+    out.print(
+        f"{agent_dir} — version {agent.version}, preset {agent.model.config.preset}", markup=False
+    )
     table = Table(
-        title=f"{agent_dir} — version {agent.version}, preset {agent.model.config.preset}",
-        title_justify="left",
-        caption="PCK ↑ higher is better, FID ↓ lower is better (docs/metrics.md); scored: when "
-        "they were measured (UTC): at learning, or by `personalize speakers --rescore`",
-        caption_justify="left",
         box=box.SIMPLE_HEAD,
+        padding=0,  # the box's blank divider is the one space between columns: fits 80 columns
         pad_edge=False,
         show_edge=False,
-        collapse_padding=True,
     )
     right = ("data", "PCK ↑", "FID ↓")
     for col in ("speaker", "strategy", "data", "PCK ↑", "FID ↓", "kept", "learned", "scored"):
         table.add_column(
             col,
             justify="right" if col in right else "left",
-            no_wrap=col in ("speaker", "data"),
+            no_wrap=col != "speaker",
             overflow="fold",
         )
     for s in agent.speakers:
         kept = (
             "nothing"
             if s.memory_kind == "nothing"
-            else (f"{s.memory_kind} ({human_bytes(s.memory_bytes)})")
+            else f"{s.memory_kind.removeprefix('real ')} {human_bytes(s.memory_bytes)}"
         )
-        scored = "at learning" if s.scored_at is None else _when(s.scored_at)
+        scored = "at learning" if s.scored_at is None else _day(s.scored_at)
         table.add_row(
             s.name,
             s.strategy,
@@ -401,15 +401,21 @@ def speakers(
             fmt(s.metrics.get("pck")),
             fmt(s.metrics.get("fid")),
             kept,
-            _when(s.learned_at),
+            _day(s.learned_at),
             scored if s.metrics else "—",
         )
     out.print(table)
+    out.print(
+        "PCK ↑ higher is better, FID ↓ lower is better (docs/metrics.md); scored: the day (UTC)"
+        " they were measured, at learning or by `personalize speakers --rescore`",
+        markup=False,
+    )
 
 
-def _when(iso: str) -> str:
-    """An ISO time as a table cell: date, hours and minutes."""
-    return iso[:16].replace("T", " ")
+def _day(iso: str) -> str:
+    """An ISO time as a table cell: the date only, so that the table fits 80 columns (the
+    times to the second are in ``--json`` and ``personalize history``)."""
+    return iso[:10]
 
 
 def _rescore_data(
