@@ -67,8 +67,6 @@ _VARIANTS: dict[str, dict] = {
     "lora-all-r2-500-cos": {**NEW_DEFAULT, "iterations": 500, "schedule": "cosine"},
     "lora-all-r2-cos": {**NEW_DEFAULT, "schedule": "cosine"},
     "lora-all-r2-enc": {**NEW_DEFAULT, "shifts": ["encoder", *AFTER_ENCODER]},
-    "lora-all-r2-scale": {**NEW_DEFAULT, "scales": AFTER_ENCODER},
-    "lora-all-r2-scale-out": {**NEW_DEFAULT, "scales": ["decoder.3", "output"]},
     "r16": {"rank": 16},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}

@@ -37,11 +37,10 @@ from personalize.storage import atomic_write
 CARD_KEY = "personalize.card"
 """The safetensors metadata key holding the card's JSON."""
 
-PACK_FORMAT_VERSION = 3
+PACK_FORMAT_VERSION = 2
 """Newest pack format this library reads and writes. 1: LoRA deltas and the style row (every
-pack before issue 16); 2: also shift deltas (``shift.*`` tensors: biases and norm scales);
-3: also per-output-channel scale deltas (``scale.*``). A pack is written at the lowest version
-that holds its tensors, so older libraries read every pack they can."""
+pack before issue 16); 2: also shift deltas (``shift.*`` tensors: biases and norm scales).
+A pack without shift deltas is still written as version 1, so older libraries read it."""
 
 
 class SpeakerCard(BaseModel):
@@ -67,7 +66,7 @@ class SpeakerCard(BaseModel):
 def card_for(record: SpeakerRecord, adapter: SpeakerAdapter, fingerprint: str) -> SpeakerCard:
     """The card of an adapter speaker, from its registry record and adapter."""
     return SpeakerCard(
-        format_version=3 if adapter.scale_targets else 2 if adapter.shift_targets else 1,
+        format_version=2 if adapter.shift_targets else 1,
         speaker=record.name,
         base_fingerprint=fingerprint,
         rank=adapter.rank,

@@ -60,9 +60,6 @@ class AdapterConfig(StrategyConfig):
     FiLM-style per-channel scale and shift of their features): by default the same blocks as
     ``blocks``; empty gives a LoRA-only adapter (every adapter before issue 16). Shifting the
     ``encoder`` is allowed but costs its cached features (about 3 times slower to learn)."""
-    scales: list[str] = Field(default_factory=list)
-    """Generator blocks whose conv/linear weights get a per-output-channel scale delta
-    (W + s ⊙ W, the (IA)³ form): none by default. Measured in ``docs/strategies.md``."""
     schedule: Literal["constant", "cosine"] = "constant"
     """Learning rate over the run: constant, or cosine decay from ``lr`` to 0 (the adapter's
     generator steps only; the throw-away critics keep ``lr``)."""
@@ -101,13 +98,12 @@ class Adapter(Strategy):
             self.config.alpha,
             seed=self.config.seed,
             shifts=self.config.shifts,
-            scales=self.config.scales,
         ).to(ctx.device)
         critics = copy.deepcopy(
             (ctx.model.discriminator.state_dict(), ctx.model.style_encoder.state_dict())
         )
         bank = ctx.new_bank()
-        if not _touches_encoder(self.config.blocks + self.config.shifts + self.config.scales):
+        if not _touches_encoder(self.config.blocks + self.config.shifts):
             bank.cache_audio_features(base)  # the shared encoder is frozen and not adapted
         schedule = [CosineLR(self.config.lr)] if self.config.schedule == "cosine" else []
         try:

@@ -209,39 +209,3 @@ def test_adapter_tensors_that_shift_unknown_parameters_are_refused(tiny_agent):
         SpeakerAdapter.from_tensors(gen, 0, tensors, 4, ["output"], 1.0)
     with pytest.raises(ConfigError, match="no bias or norm parameter"):
         SpeakerAdapter(gen, row=0, rank=4, shifts=["style"])
-
-
-def test_scale_deltas_start_at_the_base_scale_output_channels_and_round_trip(tiny_agent):
-    gen = tiny_agent.model.generator.eval()
-    adapter = SpeakerAdapter(gen, row=0, rank=2, shifts=[], scales=["decoder.3", "output"])
-    assert "output.weight" in adapter.scale_targets
-    params = dict(gen.named_parameters())
-    merged = adapter.merged(gen)
-    for name in adapter.scale_targets:
-        assert torch.equal(merged[name], params[name]), name
-    # A scale delta multiplies each output channel's weights by (1 + s), on top of LoRA's.
-    with torch.no_grad():
-        adapter.scale["output__weight"].copy_(
-            torch.linspace(-0.5, 0.5, len(params["output.weight"]))
-        )
-        adapter.up["output__weight"].fill_(0.1)
-    merged = adapter.merged(gen)
-    w = params["output.weight"]
-    lora = adapter.delta("output.weight", w.shape)
-    s = adapter.scale["output__weight"].view(-1, 1, 1)
-    assert torch.allclose(merged["output.weight"], w + lora + s * w)
-    # Saved tensors rebuild the same adapter; scales of unknown weights are refused.
-    tensors = adapter.tensors()
-    again = SpeakerAdapter.from_tensors(gen, 0, tensors, 2, adapter.blocks, 1.0)
-    assert sorted(again.scale_targets) == sorted(adapter.scale_targets)
-    assert torch.equal(again.merged(gen)["output.weight"], merged["output.weight"])
-    with pytest.raises(ConfigError, match="scale weights the model lacks"):
-        SpeakerAdapter.from_tensors(gen, 0, {**tensors, "scale.nowhere__weight": torch.zeros(2)},
-                                    2, adapter.blocks, 1.0)  # fmt: skip
-    # Blends interpolate the scales exactly (the merged weight is linear in s).
-    other = SpeakerAdapter(gen, row=0, rank=2, shifts=[], scales=["decoder.3", "output"])
-    mix = adapter.blended(other, 0.25, row=0).merged(gen)["output.weight"]
-    ends = 0.75 * merged["output.weight"] + 0.25 * other.merged(gen)["output.weight"]
-    assert torch.allclose(mix, ends, atol=1e-6)
-    with pytest.raises(ConfigError, match="same scaled weights"):
-        adapter.blended(SpeakerAdapter(gen, row=0, rank=2, shifts=[]), 0.5, row=0)

@@ -102,11 +102,7 @@ class SpeakerAdapter(nn.Module):
         alpha: scale of the deltas (ΔW = α / r · B A).
         seed: seeds the random initialization of the down-projections.
         shifts: generator blocks whose biases and norm parameters get full shift deltas
-            (:func:`shifted_params`); empty for a LoRA-only adapter.
-        scales: generator blocks whose conv/linear weights get a per-output-channel scale
-            delta, W + s ⊙ W (the (IA)³ form of Liu et al., 2022: one number per output
-            channel, so a speaker can change how far each pose coordinate moves, which a
-            low-rank delta of the grouped output layer cannot); empty (the default) for none.
+            (:func:`shifted_params`); empty (the default) for a LoRA-only adapter.
     """
 
     def __init__(
@@ -118,7 +114,6 @@ class SpeakerAdapter(nn.Module):
         alpha: float = 1.0,
         seed: int = 0,
         shifts: Sequence[str] = DEFAULT_SHIFTS,
-        scales: Sequence[str] = (),
     ):
         super().__init__()
         if rank < 1:
@@ -148,21 +143,6 @@ class SpeakerAdapter(nn.Module):
         self.shift_targets: list[str] = []
         if shifts:
             self._add_shifts(generator, shifted_params(generator, shifts))
-        self.scale = nn.ParameterDict()
-        self.scale_targets: list[str] = []
-        if scales:
-            self._add_scales(generator, adapted_weights(generator, scales))
-
-    def _add_scales(self, generator: nn.Module, names: Sequence[str]) -> None:
-        """Zero per-output-channel scale deltas on the named weights (the adapter stays the
-        base)."""
-        params = dict(generator.named_parameters())
-        for name in names:
-            if name in self.scale_targets:
-                continue
-            self.scale_targets.append(name)
-            weight = params[name]
-            self.scale[name.replace(".", "__")] = nn.Parameter(weight.new_zeros(weight.shape[0]))
 
     def _add_shifts(self, generator: nn.Module, names: Sequence[str]) -> None:
         """Zero shift deltas on the named parameters: the adapter stays exactly the base."""
@@ -187,10 +167,6 @@ class SpeakerAdapter(nn.Module):
         """Replacement tensors for :func:`functional_call`: W + ΔW and the style row."""
         params = dict(generator.named_parameters())
         out = {name: params[name] + self.delta(name, params[name].shape) for name in self.targets}
-        for name in self.scale_targets:
-            s = self.scale[name.replace(".", "__")]
-            w = params[name]
-            out[name] = out.get(name, w) + w * s.view(-1, *([1] * (w.dim() - 1)))
         for name in self.shift_targets:
             out[name] = params[name] + self.shift[name.replace(".", "__")]
         table = params["style.weight"].detach()
@@ -209,7 +185,6 @@ class SpeakerAdapter(nn.Module):
         out = {f"down.{k}": v.detach().cpu().contiguous() for k, v in self.down.items()}
         out.update({f"up.{k}": v.detach().cpu().contiguous() for k, v in self.up.items()})
         out.update({f"shift.{k}": v.detach().cpu().contiguous() for k, v in self.shift.items()})
-        out.update({f"scale.{k}": v.detach().cpu().contiguous() for k, v in self.scale.items()})
         out["style"] = self.style.detach().cpu().contiguous()
         return out
 
@@ -225,9 +200,8 @@ class SpeakerAdapter(nn.Module):
     ) -> SpeakerAdapter:
         """Rebuild an adapter saved with :meth:`tensors`, checking every shape.
 
-        Which parameters carry shift and scale deltas is read from the tensors' names
-        (``shift.*``, ``scale.*``), so adapters saved before either existed load through the
-        same call.
+        Which parameters carry shift deltas is read from the tensors' names (``shift.*``), so
+        adapters saved before shifts existed (none) and after load through the same call.
         """
         adapter = cls(generator, row, rank, blocks, alpha, shifts=())  # shifts: from the names
         shiftable = {n for n, _ in generator.named_parameters() if n.endswith((".bias", ".weight"))}
@@ -238,14 +212,6 @@ class SpeakerAdapter(nn.Module):
         if unknown:
             raise ConfigError(f"adapter tensors shift parameters the model lacks: {unknown[:3]}")
         adapter._add_shifts(generator, shifted)
-        weights = {
-            n for n, p in generator.named_parameters() if n.endswith(".weight") and p.dim() > 1
-        }
-        scaled = [k.partition(".")[2].replace("__", ".") for k in tensors if k.startswith("scale.")]
-        unknown = [n for n in scaled if n not in weights]
-        if unknown:
-            raise ConfigError(f"adapter tensors scale weights the model lacks: {unknown[:3]}")
-        adapter._add_scales(generator, scaled)
         expected = adapter.tensors()
         missing = sorted(set(expected) - set(tensors))
         extra = sorted(set(tensors) - set(expected))
@@ -269,8 +235,6 @@ class SpeakerAdapter(nn.Module):
             raise ConfigError("only adapters of the same blocks and alpha can be blended")
         if sorted(self.shift_targets) != sorted(other.shift_targets):
             raise ConfigError("only adapters with the same shifted parameters can be blended")
-        if sorted(self.scale_targets) != sorted(other.scale_targets):
-            raise ConfigError("only adapters with the same scaled weights can be blended")
         if self.rank != other.rank:
             raise ConfigError("only adapters of the same rank can be blended")
         mix = SpeakerAdapter.__new__(SpeakerAdapter)
@@ -290,11 +254,6 @@ class SpeakerAdapter(nn.Module):
         for key in self.shift:
             mixed = (1 - weight) * self.shift[key] + weight * other.shift[key]
             mix.shift[key] = nn.Parameter(mixed.detach())
-        # So do scales (W + s ⊙ W is linear in s).
-        mix.scale, mix.scale_targets = nn.ParameterDict(), list(self.scale_targets)
-        for key in self.scale:
-            mixed = (1 - weight) * self.scale[key] + weight * other.scale[key]
-            mix.scale[key] = nn.Parameter(mixed.detach())
         return mix
 
 
