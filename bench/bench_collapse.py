@@ -1,7 +1,7 @@
 """Why a learned speaker's gestures collapse towards the mean pose (issue 11, item 4).
 
-Learns one target speaker (default ``oliver``, 2 minutes, seed 0) from the cached default
-source with ``cdiffgan`` for ``--iterations`` iterations and scores the generator at
+Learns one target speaker (default ``oliver``, 2 minutes, seed 0) from the cached default (or
+``--source``) source with ``cdiffgan`` for ``--iterations`` iterations and scores the generator at
 checkpoints on the speaker's held-out clips *and on its own 2 training minutes*. Whether the
 diversity ratio is low on the training windows too tells underfitting (the generator has not
 yet learned the gestures it was shown) from a generalization limit (it has, but cannot tell
@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -32,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import default_source  # noqa: E402
 
-from personalize import synthetic  # noqa: E402
+from personalize import Agent, synthetic  # noqa: E402
 from personalize.baselines import baseline_scores  # noqa: E402
 from personalize.evaluation import evaluate_model  # noqa: E402
 from personalize.training import LoopPlugin  # noqa: E402
@@ -80,11 +82,27 @@ def main() -> None:
     parser.add_argument("--checkpoints", default="300,600,1200,2400")
     parser.add_argument("--variant", action="append", default=None)
     parser.add_argument("--out", type=Path, default=None, help="JSON file for every point")
+    parser.add_argument(
+        "--source",
+        type=Path,
+        default=None,
+        help="a saved source agent to learn from (e.g. a benchmark run's source/), instead "
+        "of the cached default source",
+    )
     args = parser.parse_args()
     at = [int(x) for x in args.checkpoints.split(",")]
     corpus = synthetic.make_corpus(seed=0)
     variants = [parse_variant(text) for text in args.variant or ["default:"]]
-    source = default_source(seed=0, verbose=False)
+
+    def new_source():
+        """A private copy of the source, so that every variant starts from the same model."""
+        if args.source is None:
+            return default_source(seed=0, verbose=False)
+        copy = Path(tempfile.mkdtemp(prefix="collapse-source-")) / "agent"
+        shutil.copytree(args.source, copy)
+        return Agent.load(copy, device="cpu")
+
+    source = new_source()
     base, points = {}, []
     for speaker in args.speaker.split(","):
         target = next(t for t in corpus.targets if t.name == speaker)
@@ -97,7 +115,7 @@ def main() -> None:
                 )
             )
         for name, settings in variants:
-            agent = default_source(seed=0, verbose=False)
+            agent = new_source()
             plugin = SplitCheckpoints(at, {"test": target.test, "train": train}, agent.stats, name)
             start = time.perf_counter()
             agent.learn_speaker(
