@@ -67,6 +67,8 @@ _VARIANTS: dict[str, dict] = {
     "lora-all-r2-500-cos": {**NEW_DEFAULT, "iterations": 500, "schedule": "cosine"},
     "lora-all-r2-cos": {**NEW_DEFAULT, "schedule": "cosine"},
     "lora-all-r2-enc": {**NEW_DEFAULT, "shifts": ["encoder", *AFTER_ENCODER]},
+    "lora-all-r2-enc-lr6": {**NEW_DEFAULT, "shifts": ["encoder", *AFTER_ENCODER], "lr": 6e-3},
+    "lora-all-r2-enc-600": {**NEW_DEFAULT, "shifts": ["encoder", *AFTER_ENCODER], "iterations": 600},
     "r16": {"rank": 16},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
