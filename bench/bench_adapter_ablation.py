@@ -48,6 +48,8 @@ AFTER_ENCODER = ["fuse", "unet", *HEAD]
 
 OLD_DEFAULT = {"blocks": HEAD, "shifts": [], "rank": 4}
 """The adapter's settings before issue 16 (every variant starts from them)."""
+ENCODER_TOO = ["encoder", *AFTER_ENCODER]
+"""Shift deltas on the audio encoder as well (its features can no longer be cached)."""
 NEW_DEFAULT = {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2}
 """Issue 16's default (``lora-all-r2``), which the later variants change one setting of."""
 
@@ -66,9 +68,9 @@ _VARIANTS: dict[str, dict] = {
     "lora-all-r2-500": {**NEW_DEFAULT, "iterations": 500},
     "lora-all-r2-500-cos": {**NEW_DEFAULT, "iterations": 500, "schedule": "cosine"},
     "lora-all-r2-cos": {**NEW_DEFAULT, "schedule": "cosine"},
-    "lora-all-r2-enc": {**NEW_DEFAULT, "shifts": ["encoder", *AFTER_ENCODER]},
-    "lora-all-r2-enc-lr6": {**NEW_DEFAULT, "shifts": ["encoder", *AFTER_ENCODER], "lr": 6e-3},
-    "lora-all-r2-enc-600": {**NEW_DEFAULT, "shifts": ["encoder", *AFTER_ENCODER], "iterations": 600},
+    "lora-all-r2-enc": {**NEW_DEFAULT, "shifts": ENCODER_TOO},
+    "lora-all-r2-enc-lr6": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "lr": 6e-3},
+    "lora-all-r2-enc-600": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "iterations": 600},
     "r16": {"rank": 16},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
