@@ -69,6 +69,7 @@ _VARIANTS: dict[str, dict] = {
     "lora-all-r2-500-cos": {**NEW_DEFAULT, "iterations": 500, "schedule": "cosine"},
     "lora-all-r2-cos": {**NEW_DEFAULT, "schedule": "cosine"},
     "lora-all-r2-enc": {**NEW_DEFAULT, "shifts": ENCODER_TOO},
+    "lora-all-r2-lr6": {**NEW_DEFAULT, "lr": 6e-3},
     "lora-all-r2-enc-lr6": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "lr": 6e-3},
     "lora-all-r2-enc-600": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "iterations": 600},
     "r16": {"rank": 16},
