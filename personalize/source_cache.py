@@ -65,10 +65,30 @@ class SourceKey:
     """Seed of pretraining."""
     keep_inputs_minutes: float = 0.0
     """Minutes of the source speaker's inputs the agent keeps (:meth:`Agent.pretrain`)."""
+    defaults: dict[str, Any] = field(default_factory=dict)
+    """The library's defaults the model was made with: the preset's model config and the
+    pretraining loop's settings (:func:`pretraining_defaults`, filled in when left empty). A
+    release that changes a default (e.g. the decoder's mixture) makes every older cached
+    model stale, where the settings above would still match (issue 11 met one such model)."""
+
+    def __post_init__(self) -> None:
+        if not self.defaults:
+            object.__setattr__(self, "defaults", pretraining_defaults(self.preset, self.seed))
 
     def to_json(self) -> dict[str, Any]:
         """The JSON stored in :data:`KEY_FILE`."""
         return {"kind": "personalize-source", "format": KEY_FORMAT, **asdict(self)}
+
+
+def pretraining_defaults(preset: str, seed: int = 0) -> dict[str, Any]:
+    """The preset's model config and :func:`~personalize.training.pretrain_config`'s loop
+    settings (iterations aside: the key has its own) as JSON."""
+    from personalize.model.config import preset_config
+    from personalize.training import pretrain_config
+
+    loop = pretrain_config(preset=preset, seed=seed).model_dump(mode="json")
+    loop.pop("iterations", None)
+    return {"model": preset_config(preset).model_dump(mode="json"), "loop": loop}
 
 
 def read_key(path: str | Path) -> dict[str, Any] | None:
@@ -99,7 +119,12 @@ def matches(path: str | Path, key: SourceKey, *, unkeyed: bool = False) -> bool:
     stored = read_key(path)
     if stored is None:
         return unkeyed and not (path / KEY_FILE).exists()
-    return _normalised(stored) == _normalised(key.to_json())
+    wanted = key.to_json()
+    if "defaults" not in stored:
+        # Keys written before they recorded the defaults: their models were made after the
+        # last change of a default the key did not cover, so the other settings decide.
+        wanted.pop("defaults")
+    return _normalised(stored) == _normalised(wanted)
 
 
 def load_source(

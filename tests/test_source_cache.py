@@ -82,3 +82,22 @@ def test_store_copies_a_saved_agent_which_keeps_its_own_folder(tmp_path, pretrai
     assert agent.path == tmp_path / "mine"
     cached = load_source(tmp_path / "cache", KEY)
     assert cached is not None and cached.history == agent.history
+
+
+def test_the_key_records_the_defaults_and_a_changed_default_is_stale(tmp_path, pretrain):
+    from personalize.model.config import preset_config
+
+    assert KEY.defaults["model"] == preset_config("cpu").model_dump(mode="json")
+    assert KEY.defaults["loop"]["mixture"] == "labels"
+    path = tmp_path / "source"
+    cached_source(path, KEY, pretrain)
+    # The same settings under a library whose decoder default differs: another model.
+    changed = {**KEY.defaults, "model": {**KEY.defaults["model"], "mixture": "soft"}}
+    assert not matches(path, SourceKey(corpus={"seed": 0}, generator_version=1, iterations=2,
+                                       defaults=changed))  # fmt: skip
+    # A key file written before keys held the defaults is judged on its other settings.
+    stored = json.loads((path / KEY_FILE).read_text())
+    del stored["defaults"]
+    (path / KEY_FILE).write_text(json.dumps(stored))
+    assert matches(path, KEY)
+    assert not matches(path, SourceKey(corpus={"seed": 1}, generator_version=1, iterations=2))
