@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import logging
 import statistics
 import sys
 import tempfile
@@ -70,6 +71,7 @@ _VARIANTS: dict[str, dict] = {
     "lora-all-r2-cos": {**NEW_DEFAULT, "schedule": "cosine"},
     "lora-all-r2-enc": {**NEW_DEFAULT, "shifts": ENCODER_TOO},
     "lora-all-r2-lr6": {**NEW_DEFAULT, "lr": 6e-3},
+    "lora-all-r2-warm": {**NEW_DEFAULT, "warm_start": True},
     "lora-all-r2-enc-lr6": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "lr": 6e-3},
     "lora-all-r2-enc-600": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "iterations": 600},
     "r16": {"rank": 16},
@@ -91,9 +93,10 @@ def load_corpus(name: str, seed: int = 0) -> synthetic.Corpus:
     return make_check_corpus(seed)
 
 
-def learn_one(source: Agent, target, seed: int, settings: dict) -> dict:
-    """Learn one target from a private copy of ``source``; its held-out scores and costs."""
-    agent = copy.deepcopy(source)
+def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool = False) -> dict:
+    """Learn one target from a private copy of ``source`` (or, ``in_place``, into ``source``
+    itself: the sequence of a warm-start variant); its held-out scores and costs."""
+    agent = source if in_place else copy.deepcopy(source)
     agent.path = None
     subset = target.train.subset(minutes=2, seed=seed)
     report = agent.learn_speaker(
@@ -109,6 +112,7 @@ def learn_one(source: Agent, target, seed: int, settings: dict) -> dict:
         "adapter_bytes": agent.registry.get(target.name).adapter_bytes,
         "pack_bytes": pack_bytes,
         "config": report.config,
+        "history_tail": report.history[-1] if report.history else {},
     }
 
 
@@ -116,7 +120,20 @@ def _load(path: Path) -> list[dict]:
     return json.loads(path.read_text()) if path.is_file() else []
 
 
+class _Said(logging.Handler):
+    """Keeps the last message of the adapter strategy's log (where a warm start began)."""
+
+    last = ""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.last = record.getMessage()
+
+
 def run(args) -> None:
+    said = _Said()
+    adapter_log = logging.getLogger("personalize.strategies.adapter")
+    adapter_log.addHandler(said)
+    adapter_log.setLevel(logging.INFO)
     out = Path(args.json)
     records = _load(out)
     done = {(r["corpus"], r["variant"], r["speaker"], r["seed"]) for r in records}
@@ -127,14 +144,26 @@ def run(args) -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
     for seed in seeds:
         for variant in args.variants.split(","):
+            settings = VARIANTS[variant]
+            # A warm start depends on the speakers learned before: its targets are learned in
+            # order into one copy of the source (the benchmark's sequence), all of them again
+            # when any is missing.
+            sequential = settings.get("warm_start", False)
+            if sequential and all((args.corpus, variant, n, seed) in done for n in names):
+                continue
+            learner = copy.deepcopy(source) if sequential else source
             for name in names:
                 key = (args.corpus, variant, name, seed)
-                if key in done:
+                if key in done and not sequential:
                     continue
                 start = time.perf_counter()
-                result = learn_one(source, corpus.speaker(name), seed, VARIANTS[variant])
+                result = learn_one(learner, corpus.speaker(name), seed, settings, sequential)
+                if key in done:
+                    continue
                 record = {"corpus": args.corpus, "variant": variant, "speaker": name,
                           "seed": seed, **result}  # fmt: skip
+                if sequential:
+                    record["log"], said.last = said.last, ""
                 records = _load(out) + [record]  # re-read: another process may append too
                 out.write_text(json.dumps(records, indent=1))
                 print(

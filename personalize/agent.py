@@ -482,6 +482,7 @@ class Agent(SpeakerPacksMixin):
             device=work.device,
             progress=progress if progress is not True else f"learning {name} ({strategy})",
             plugins=list(plugins),
+            adapters={k: v for k, v in self.adapters.items() if k != name},
         )
         start = time.perf_counter()
         try:

@@ -20,9 +20,11 @@ also makes parallel learning of many speakers give exactly the sequential result
 from __future__ import annotations
 
 import copy
+import logging
 import math
 from typing import Literal
 
+import torch
 from personalize.strategies.base import LearningContext, Strategy, StrategyConfig, StrategyOutcome
 from personalize.strategies.registry import register
 from pydantic import Field
@@ -34,6 +36,8 @@ from personalize.model.adapters import (
     SpeakerAdapter,
 )
 from personalize.training import MAX_WEIGHT, GanLoop, Iterations, LearningRate, LoopPlugin, Weight
+
+log = logging.getLogger(__name__)
 
 
 class AdapterConfig(StrategyConfig):
@@ -60,6 +64,12 @@ class AdapterConfig(StrategyConfig):
     FiLM-style per-channel scale and shift of their features): by default the same blocks as
     ``blocks``; empty gives a LoRA-only adapter (every adapter before issue 16). Shifting the
     ``encoder`` is allowed but costs its cached features (about 3 times slower to learn)."""
+    warm_start: bool = False
+    """Start from the adapter of the known speaker that already fits the new data best (lowest
+    L1 of its poses on the new speaker's training windows, the plain base counted as a
+    candidate; only adapters of the same layout qualify) instead of from zero. Off by default:
+    with it, what a speaker learns depends on the speakers learned before, so learning several
+    in parallel no longer gives the sequential result. Measured in ``docs/strategies.md``."""
     schedule: Literal["constant", "cosine"] = "constant"
     """Learning rate over the run: constant, or cosine decay from ``lr`` to 0 (the adapter's
     generator steps only; the throw-away critics keep ``lr``)."""
@@ -79,6 +89,48 @@ class CosineLR(LoopPlugin):
         frac = loop.iteration / max(1, loop.total)
         for group in loop.g_opt.param_groups:
             group["lr"] = self.lr * 0.5 * (1.0 + math.cos(math.pi * frac))
+
+
+@torch.no_grad()
+def warm_start(
+    adapter: SpeakerAdapter, base, bank, known: dict[str, SpeakerAdapter], windows: int = 64
+) -> str | None:
+    """Copy into ``adapter`` the deltas of the known adapter whose poses are nearest (L1, in
+    z-units) to the new speaker's on the first ``windows`` training windows; the new adapter
+    keeps its zero deltas when the plain base is nearest. Only adapters of the same blocks,
+    shifted parameters, rank and alpha qualify. Returns the chosen speaker (None: the base).
+    """
+    batch = bank.take(torch.arange(min(windows, len(bank))))
+    speaker = torch.full_like(batch.speaker, adapter.row)
+
+    def error(candidate: SpeakerAdapter) -> float:
+        poses, _ = AdaptedGenerator(base, candidate)(batch.audio, speaker, batch.text)
+        return float((poses - batch.target).abs().mean())
+
+    same = [
+        name
+        for name, other in sorted(known.items())
+        if other.targets == adapter.targets
+        and sorted(other.shift_targets) == sorted(adapter.shift_targets)
+        and (other.rank, other.alpha) == (adapter.rank, adapter.alpha)
+    ]
+    best, best_error = None, error(adapter)
+    for name in same:
+        other = copy.copy(known[name])  # a view with the new speaker's row, never written
+        other.row = adapter.row
+        if (e := error(other)) < best_error:
+            best, best_error = name, e
+    if best is not None:
+        source = known[best]
+        for mine, theirs in (
+            (adapter.down, source.down),
+            (adapter.up, source.up),
+            (adapter.shift, source.shift),
+        ):
+            for key, value in theirs.items():
+                mine[key].copy_(value)
+        adapter.style.copy_(source.style)
+    return best
 
 
 @register
@@ -103,6 +155,9 @@ class Adapter(Strategy):
             (ctx.model.discriminator.state_dict(), ctx.model.style_encoder.state_dict())
         )
         bank = ctx.new_bank()
+        if self.config.warm_start:
+            start = warm_start(adapter, base, bank, ctx.adapters)
+            log.info("adapter of %s starts from %s", ctx.speaker, start or "the base (zero)")
         if not _touches_encoder(self.config.blocks + self.config.shifts):
             bank.cache_audio_features(base)  # the shared encoder is frozen and not adapted
         schedule = [CosineLR(self.config.lr)] if self.config.schedule == "cosine" else []

@@ -8,7 +8,7 @@ copies, versions, the registry, storage and evaluation.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import torch
 from pydantic import Field, ValidationError
@@ -115,6 +115,8 @@ class LearningContext:
             :class:`personalize.progress.ProgressBar` to every loop it runs.
         plugins: extra loop plugins of the caller (logging, checkpoint scores), run by every
             loop the strategy runs.
+        adapters: the adapters of the known adapter speakers, by name (read-only: a strategy
+            may start from one, e.g. ``adapter(warm_start=True)``, never change one).
     """
 
     model: GestureModel
@@ -128,6 +130,7 @@ class LearningContext:
     device: torch.device
     progress: bool | str = False
     plugins: list[LoopPlugin] = field(default_factory=list)
+    adapters: dict[str, Any] = field(default_factory=dict)
 
     def new_bank(self) -> WindowBank:
         """The new speaker's training windows, z-normalized and mode-labelled (also kept as

@@ -209,3 +209,33 @@ def test_adapter_tensors_that_shift_unknown_parameters_are_refused(tiny_agent):
         SpeakerAdapter.from_tensors(gen, 0, tensors, 4, ["output"], 1.0)
     with pytest.raises(ConfigError, match="no bias or norm parameter"):
         SpeakerAdapter(gen, row=0, rank=4, shifts=["style"])
+
+
+def test_a_warm_start_begins_from_the_known_adapter_that_fits_the_new_data(tiny_agent, tiny_corpus):
+    from personalize.strategies.adapter import warm_start
+
+    from personalize.batching import WindowBank
+
+    t0, t1 = tiny_corpus.targets[:2]
+    data = t0.train.subset(minutes=1)
+    tiny_agent.learn_speaker(t0.name, data, strategy="adapter", **FAST)
+    known = dict(tiny_agent.adapters)
+    before = {k: v.detach().clone() for k, v in known[t0.name].tensors().items()}
+    gen = tiny_agent.model.generator
+    centers = tiny_agent.model.mode_centers.cpu().numpy()
+    # The very data t0 was learned from: its adapter fits better than the plain base.
+    bank = WindowBank(data.windows(), tiny_agent.stats, 0, centers)
+    fresh = SpeakerAdapter(gen, row=0, rank=known[t0.name].rank)
+    assert warm_start(fresh, gen, bank, known) == t0.name
+    for name, value in fresh.tensors().items():
+        assert torch.equal(value, before[name]), name  # the deltas and style were copied
+    # Copying never writes the known adapter, and other layouts do not qualify.
+    assert all(torch.equal(v, before[k]) for k, v in known[t0.name].tensors().items())
+    other = SpeakerAdapter(gen, row=0, rank=known[t0.name].rank + 1)
+    assert warm_start(other, gen, bank, known) is None
+    # Through the strategy: earlier speakers stay bit-identical.
+    features = _audio(tiny_corpus)
+    old = tiny_agent.generate(features=features, speaker=t0.name)
+    tiny_agent.learn_speaker(t1.name, t1.train.subset(minutes=1), strategy="adapter",
+                             warm_start=True, **FAST)  # fmt: skip
+    assert np.array_equal(tiny_agent.generate(features=features, speaker=t0.name), old)
