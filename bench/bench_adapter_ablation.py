@@ -256,13 +256,37 @@ def table(args) -> None:
                 "pck": pck, "fid": fid, "seconds": secs, "pack_kb": pack, "seeds": list(per_seed)
             }  # fmt: skip
         if corpus in benches:
-            for name, by_seed in _bench_rows(Path(benches[corpus]), speakers, seeds).items():
+            rows = _bench_rows(Path(benches[corpus]), speakers, seeds)
+            for name, by_seed in rows.items():
                 pck = [by_seed[s]["pck"] for s in seeds if s in by_seed]
                 fid = [by_seed[s]["fid"] for s in seeds if s in by_seed]
                 print(f"| {name} | {len(pck)} | {_fmt(pck, 3)} | {_fmt(fid, 1)} | | | |")
                 summary.setdefault(corpus, {})[name] = {"pck": pck, "fid": fid}
+            joint = rows.get("joint (benchmark cell)")
+            if joint:
+                _targets(summary[corpus], variants, joint)
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=1))
+
+
+def _targets(rows: dict, variants: list[str], joint: dict[int, dict]) -> None:
+    """Issue 16's targets against joint: PCK ≥ 98 % and FID ≤ 1.5 × joint's, on the mean over
+    the seeds both have and seed by seed."""
+    print("\n| variant | seeds | PCK / joint's (mean of seeds) | FID / joint's | seed by seed |")
+    print("|---|---|---|---|---|")
+    for v in variants:
+        scores = zip(rows[v]["pck"], rows[v]["fid"], strict=True)
+        mine = dict(zip(rows[v]["seeds"], scores, strict=True))
+        both = [s for s in mine if s in joint]
+        if not both:
+            continue
+        p = np.mean([mine[s][0] for s in both]) / np.mean([joint[s]["pck"] for s in both])
+        f = np.mean([mine[s][1] for s in both]) / np.mean([joint[s]["fid"] for s in both])
+        each = ", ".join(
+            f"{s}: {mine[s][0] / joint[s]['pck']:.1%} / {mine[s][1] / joint[s]['fid']:.2f}×"
+            for s in both
+        )
+        print(f"| {v} | {len(both)} | {p:.1%} | {f:.2f}× | {each} |")
 
 
 def main() -> None:
