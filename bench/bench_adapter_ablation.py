@@ -71,6 +71,7 @@ _VARIANTS: dict[str, dict] = {
     "lora-all-r2-cos": {**NEW_DEFAULT, "schedule": "cosine"},
     "lora-all-r2-enc": {**NEW_DEFAULT, "shifts": ENCODER_TOO},
     "lora-all-r2-lr6": {**NEW_DEFAULT, "lr": 6e-3},
+    "lora-all-r2-lr10": {**NEW_DEFAULT, "lr": 1e-2},
     "lora-all-r2-warm": {**NEW_DEFAULT, "warm_start": True},
     "lora-all-r2-enc-lr6": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "lr": 6e-3},
     "lora-all-r2-enc-600": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "iterations": 600},
