@@ -47,12 +47,13 @@ HEAD = [*DECODER, "output", "cluster"]
 AFTER_ENCODER = ["fuse", "unet", *HEAD]
 """Every block after the audio encoder (the encoder's features can still be cached)."""
 
-OLD_DEFAULT = {"blocks": HEAD, "shifts": [], "rank": 4}
+OLD_DEFAULT = {"blocks": HEAD, "shifts": [], "rank": 4, "lr": 3e-3}
 """The adapter's settings before issue 16 (every variant starts from them)."""
 ENCODER_TOO = ["encoder", *AFTER_ENCODER]
 """Shift deltas on the audio encoder as well (its features can no longer be cached)."""
 NEW_DEFAULT = {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2}
-"""Issue 16's default (``lora-all-r2``), which the later variants change one setting of."""
+"""Issue 16's first default (``lora-all-r2``, lr 3e-3), which the later variants change one
+setting of; ``lora-all-r2-lr6`` is the default since the second round."""
 
 _VARIANTS: dict[str, dict] = {
     "default": {},  # the default before issue 16
@@ -79,7 +80,7 @@ _VARIANTS: dict[str, dict] = {
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
-defaults (``lora-all-r2`` is the default since issue 16)."""
+defaults (``lora-all-r2-lr6`` is the default since issue 16's second round)."""
 
 METRICS = ("pck", "fid", "bc", "diversity", "grounding_pck")
 PF = ("pck", "fid")

@@ -54,10 +54,11 @@ class AdapterConfig(StrategyConfig):
     alpha: float = Field(1.0, gt=0, le=MAX_WEIGHT, allow_inf_nan=False)
     """Scale of the deltas, ΔW = α / r · B A (finite, > 0)."""
     iterations: Iterations = 300
-    lr: LearningRate = 3e-3
-    """Adapters start at zero and are small: a larger step than full fine-tuning. Measured on
-    oliver (2 min, corpus version 1): held-out PCK 0.78 after 300 iterations at 3e-3, 0.45 at
-    1e-3 (which needs 600 to reach 0.76); rank 2, 4 and 8 are within 0.015 of each other."""
+    lr: LearningRate = 6e-3
+    """Adapters start at zero and are small: a larger step than full fine-tuning. 6e-3 since
+    issue 16 (3e-3 before): at 300 iterations the adapter had not finished moving; over three
+    seeds of the check corpus FID 83.2 against 97.4 and PCK 0.414 against 0.403, the synthetic
+    corpus alike (``docs/strategies.md``); 1e-2 is no better."""
     id_weight: Weight = 1.0
     shifts: list[str] = Field(default_factory=lambda: list(DEFAULT_SHIFTS))
     """Generator blocks whose biases and GroupNorm scales/offsets get full shift deltas (a
