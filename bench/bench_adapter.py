@@ -1,7 +1,7 @@
 """Adapter strategy numbers (issue 7): learning time, bytes per speaker, generation overhead,
 parallel versus sequential learning of 8 speakers, and the quality curve behind the defaults.
 
-    python bench/bench_adapter.py cost                 # time, bytes, overhead (default settings)
+    python bench/bench_adapter.py cost [--source DIR]  # time, bytes, overhead (default settings)
     python bench/bench_adapter.py parallel --workers 2 # 8 speakers, sequential vs 2 workers
     python bench/bench_adapter.py curve                # PCK vs iterations for ranks 2/4/8
 
@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import Checkpoints, default_source  # noqa: E402
+from common import Checkpoints, default_source, saved_source  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
 
@@ -41,7 +41,7 @@ def _timed(fn, repeat: int = 7) -> float:
 
 
 def cost(args) -> None:
-    agent = default_source()
+    agent = default_source() if args.source is None else saved_source(args.source)
     corpus = synthetic.make_corpus(seed=0)
     target = corpus.targets[0]
     exp = target.train.subset(minutes=2, seed=0)
@@ -118,7 +118,9 @@ def curve(args) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="what", required=True)
-    sub.add_parser("cost")
+    k = sub.add_parser("cost")
+    k.add_argument("--source", type=Path, default=None,
+                   help="a saved source agent (default: the cached default source)")  # fmt: skip
     p = sub.add_parser("parallel")
     p.add_argument("--workers", type=int, default=2)
     c = sub.add_parser("curve")

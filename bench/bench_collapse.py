@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -32,9 +30,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import default_source  # noqa: E402
+from common import default_source, saved_source  # noqa: E402
 
-from personalize import Agent, synthetic  # noqa: E402
+from personalize import synthetic  # noqa: E402
 from personalize.baselines import baseline_scores  # noqa: E402
 from personalize.evaluation import evaluate_model  # noqa: E402
 from personalize.training import LoopPlugin  # noqa: E402
@@ -98,9 +96,7 @@ def main() -> None:
         """A private copy of the source, so that every variant starts from the same model."""
         if args.source is None:
             return default_source(seed=0, verbose=False)
-        copy = Path(tempfile.mkdtemp(prefix="collapse-source-")) / "agent"
-        shutil.copytree(args.source, copy)
-        return Agent.load(copy, device="cpu")
+        return saved_source(args.source)
 
     source = new_source()
     base, points = {}, []

@@ -67,6 +67,12 @@ def cached_pretrained(
     return _detached(agent)
 
 
+def saved_source(path: Path) -> Agent:
+    """A private copy of the source agent saved at ``path`` (e.g. a benchmark run's
+    ``source/``), so that numbers compare with that run's cells."""
+    return _detached(Agent.load(path, device="cpu"))
+
+
 def _detached(agent: Agent) -> Agent:
     """A private copy of the cached agent: what a bench teaches it never reaches the cache."""
     import shutil
