@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from personalize import Agent, parallel, synthetic
 from personalize.data.speaker_dir import load_speaker
@@ -36,12 +37,20 @@ def _registry(agent: Agent) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def sequential(tiny_agent_dir, data_dir, tmp_path_factory):
+    """The registry of learning every speaker in one process, at one thread: the workers and
+    torchrun ranks run at one thread each, and the thread count changes the float arithmetic
+    (a PCK in the 4th decimal at lr 6e-3), so the comparison is made at equal arithmetic."""
     path = tmp_path_factory.mktemp("seq") / "agent"
     shutil.copytree(tiny_agent_dir, path)
     agent = Agent.load(path, device="cpu")
-    for name in sorted(p.name for p in data_dir.iterdir() if p.is_dir()):
-        agent.learn_speaker(name, load_speaker(data_dir, name, "train"), strategy="adapter",
-                            **SETTINGS)  # fmt: skip
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for name in sorted(p.name for p in data_dir.iterdir() if p.is_dir()):
+            agent.learn_speaker(name, load_speaker(data_dir, name, "train"), strategy="adapter",
+                                **SETTINGS)  # fmt: skip
+    finally:
+        torch.set_num_threads(threads)
     return _registry(agent)
 
 
@@ -146,7 +155,12 @@ def test_a_two_rank_torchrun_job_makes_the_same_packs(
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "merged 4 speakers" in done.stdout
-    assert _registry(Agent.load(path, device="cpu")) == sequential
+    # Everything equal but the learned PCK, which may differ in its 4th decimal: a torchrun rank
+    # does not run the same float arithmetic as a learn inside this process, even at one thread
+    # each (maher: 0.2516 against 0.2517 at lr 6e-3, 4 iterations).
+    got = _registry(Agent.load(path, device="cpu"))
+    assert [{**r, "pck": None} for r in got] == [{**r, "pck": None} for r in sequential]
+    assert [r["pck"] for r in got] == pytest.approx([r["pck"] for r in sequential], abs=1e-3)
 
 
 def test_a_pack_of_a_newer_format_is_refused_with_its_version(tiny_agent, tmp_path):
