@@ -114,7 +114,6 @@ def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool =
         "adapter_bytes": agent.registry.get(target.name).adapter_bytes,
         "pack_bytes": pack_bytes,
         "config": report.config,
-        "history_tail": report.history[-1] if report.history else {},
     }
 
 

@@ -122,15 +122,7 @@ def warm_start(
         if (e := error(other)) < best_error:
             best, best_error = name, e
     if best is not None:
-        source = known[best]
-        for mine, theirs in (
-            (adapter.down, source.down),
-            (adapter.up, source.up),
-            (adapter.shift, source.shift),
-        ):
-            for key, value in theirs.items():
-                mine[key].copy_(value)
-        adapter.style.copy_(source.style)
+        adapter.load_state_dict(known[best].state_dict())  # same layout: same keys
     return best
 
 
