@@ -77,6 +77,12 @@ _VARIANTS: dict[str, dict] = {
     "lora-all-r2-enc-lr6": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "lr": 6e-3},
     "lora-all-r2-enc-600": {**NEW_DEFAULT, "shifts": ENCODER_TOO, "iterations": 600},
     "r16": {"rank": 16},
+    # issue 11: held-out motion of the default (lora-all-r2-lr6)
+    "lr6-adv0.3": {**NEW_DEFAULT, "lr": 6e-3, "adv_weight": 0.3},
+    "lr6-adv1": {**NEW_DEFAULT, "lr": 6e-3, "adv_weight": 1.0},
+    "lr6-600": {**NEW_DEFAULT, "lr": 6e-3, "iterations": 600},
+    "lr6-avg0.98": {**NEW_DEFAULT, "lr": 6e-3, "weight_average": 0.98},
+    "lr6-600-avg0.99": {**NEW_DEFAULT, "lr": 6e-3, "iterations": 600, "weight_average": 0.99},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s

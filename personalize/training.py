@@ -734,6 +734,42 @@ def progress_plugins(progress: bool | str) -> list[LoopPlugin]:
     return [ProgressBar(progress if isinstance(progress, str) else "training")]
 
 
+class WeightAverage(LoopPlugin):
+    """Polyak averaging: the trained weights end as an exponential moving average of their
+    values after every G step, ``avg ← decay · avg + (1 − decay) · w``.
+
+    The average starts at the weights the loop starts from and is copied into the trained
+    parameters after the last iteration (the optimizer's own state is not touched, so a later
+    :meth:`GanLoop.train` call continues from the averaged weights). Averaging the iterates
+    of a noisy adversarial run is a standard way to get a generator that sits in the middle
+    of where training wandered rather than wherever its last step left it.
+
+    Args:
+        decay: weight of the running average per G step, in [0, 1); the average spans about
+            ``1 / (1 - decay)`` G steps.
+    """
+
+    def __init__(self, decay: float):
+        if not 0.0 <= decay < 1.0:
+            raise ConfigError(f"weight-average decay must be in [0, 1), got {decay}")
+        self.decay = decay
+        self.average: list[torch.Tensor] = []
+
+    def before_training(self, loop: GanLoop) -> None:
+        self.average = [p.detach().clone() for p in loop.g_params]
+
+    @torch.no_grad()
+    def after_g_step(self, loop: GanLoop) -> None:
+        for avg, p in zip(self.average, loop.g_params, strict=True):
+            avg.lerp_(p.detach(), 1.0 - self.decay)
+
+    @torch.no_grad()
+    def after_training(self, loop: GanLoop) -> None:
+        for p, avg in zip(loop.g_params, self.average, strict=True):
+            p.copy_(avg)
+        self.average = []
+
+
 # ---------------------------------------------------------------------------------------------
 # Sampling several speakers' banks in one batch.
 

@@ -30,6 +30,7 @@ from personalize.training import (
     Seed,
     Settings,
     Weight,
+    WeightAverage,
     progress_plugins,
     settings_error,
 )
@@ -80,6 +81,10 @@ class StrategyConfig(Settings):
     in ``bench/bench_collapse.py`` (docs/results.md, issue 11)."""
     importance_every: int = Field(50, ge=1, le=MAX_ITERATIONS)
     """Iterations between two estimates of the importance weights."""
+    weight_average: float = Field(0.0, ge=0.0, lt=1.0, allow_inf_nan=False)
+    """Decay of an exponential moving average of the trained weights per G step
+    (:class:`personalize.training.WeightAverage`), which replaces the last iterate at the end
+    of every loop; 0 (the default) keeps the last iterate. Not part of any SPEC definition."""
 
     def loop_config(self, **overrides) -> LoopConfig:
         """The shared loop's settings for this strategy."""
@@ -230,6 +235,8 @@ class Strategy:
                 AdversarialImportanceSampling(ctx.current_bank, self.config.importance_every),
                 *plugins,
             ]
+        if self.config.weight_average > 0:
+            plugins = [*plugins, WeightAverage(self.config.weight_average)]
         trainable = self.trainable(ctx.model) if trainable is None else trainable
         before = {p: p.requires_grad for p in ctx.model.generator.parameters()}
         for p in ctx.model.generator.parameters():

@@ -203,6 +203,41 @@ def test_d_steps_change_only_the_critics_and_can_be_frozen(small_source):
     assert frozen.history == []
 
 
+class _Iterates(LoopPlugin):
+    """Records the trained weights after every G step (before any plugin after it runs)."""
+
+    def __init__(self):
+        self.steps: list[list[torch.Tensor]] = []
+
+    def before_training(self, loop):
+        self.start = [p.detach().clone() for p in loop.g_params]
+
+    def after_g_step(self, loop):
+        self.steps.append([p.detach().clone() for p in loop.g_params])
+
+
+def test_weight_average_ends_at_the_moving_average_of_the_iterates(small_source):
+    model, bank = _fresh(small_source)
+    block = list(model.generator.block("output").parameters())
+    probe, decay = _Iterates(), 0.5
+    loop = GanLoop(
+        model, LoopConfig(iterations=6, batch_size=8, d_prob=0.5, seed=3),
+        lambda loop: bank.sample(8, loop.sampler), trainable=block,
+        plugins=[probe, training_module.WeightAverage(decay)],
+    )  # fmt: skip
+    loop.train()
+    g_steps = sum(not h["d_step"] for h in loop.history)
+    assert len(probe.steps) == g_steps >= 2
+    expected = probe.start
+    for step in probe.steps:  # avg <- decay * avg + (1 - decay) * w, once per G step
+        expected = [decay * a + (1 - decay) * w for a, w in zip(expected, step, strict=True)]
+    for p, e, last in zip(block, expected, probe.steps[-1], strict=True):
+        torch.testing.assert_close(p.detach(), e)
+        assert not torch.equal(p.detach(), last)  # not the last iterate
+    with pytest.raises(ConfigError, match=r"\[0, 1\)"):
+        training_module.WeightAverage(1.0)
+
+
 class _NormProbe(LoopPlugin):
     """Records the gradient norm left after each step's clipping."""
 
