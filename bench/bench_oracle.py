@@ -11,6 +11,9 @@ the speaker's z-normalized poses from them. Two oracles:
 
 - ``bins``: 12 features, one per context bin; the grounding table must be learned from data.
 - ``strokes``: one feature per stroke of the speaker's vocabulary (the grounding table given).
+- ``read``: as ``bins``, but each stroke is counted under the bin that a linear probe of the
+  source model's U-Net features reads for its syllable (``bench/bench_probe.py``, fitted on the
+  speaker's whole train split): the true timing, the source's own reading of the speech.
 
 Each is fitted on the benchmark's 2-minute subset (the same 28 windows as ``subset(minutes=2,
 seed=seed)``) and on the whole train split, and scored on the held-out clips as the benchmark
@@ -28,23 +31,30 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 from pathlib import Path
 
 import numpy as np
 from sklearn.linear_model import Ridge
 
-from personalize import Agent, synthetic
-from personalize.baselines import median_baseline
-from personalize.data.experience import WINDOW
-from personalize.data.poses import FPS
-from personalize.evaluation import evaluation_windows, score_windows
-from personalize.synthetic.body import _bump_weights
-from personalize.synthetic.gestures import context_bins, plan_strokes
-from personalize.synthetic.styles import NUM_CONTEXT_BINS
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from personalize import Agent, synthetic  # noqa: E402
+from personalize.baselines import median_baseline  # noqa: E402
+from personalize.data.experience import WINDOW  # noqa: E402
+from personalize.data.poses import FPS  # noqa: E402
+from personalize.evaluation import evaluation_windows, score_windows  # noqa: E402
+from personalize.synthetic.body import _bump_weights  # noqa: E402
+from personalize.synthetic.gestures import context_bins, plan_strokes  # noqa: E402
+from personalize.synthetic.styles import NUM_CONTEXT_BINS  # noqa: E402
 
 
-def clip_features(speaker: synthetic.SpeakerData, split: str) -> list[dict[str, np.ndarray]]:
-    """Per clip of ``split``: ``(T, 12)`` bin weights, ``(T, S)`` stroke weights, poses."""
+def clip_features(
+    speaker: synthetic.SpeakerData, split: str, read: dict[tuple[int, int], int] | None = None
+) -> list[dict[str, np.ndarray]]:
+    """Per clip of ``split``: ``(T, 12)`` bin weights, ``(T, S)`` stroke weights, poses, and,
+    with ``read`` (the bin a probe reads for ``(clip, syllable)``), ``(T, 12)`` weights of the
+    bins as read (a fired syllable the probe has no reading of is left out)."""
     style = speaker.style
     out = []
     for i in range(len(speaker.specs(split))):
@@ -54,12 +64,32 @@ def clip_features(speaker: synthetic.SpeakerData, split: str) -> list[dict[str, 
         w = _bump_weights(t, plan)  # (T, strokes fired)
         bins = context_bins(clip.events)[plan.syllable]
         by_bin = np.zeros((len(t), NUM_CONTEXT_BINS))
+        by_read = np.zeros((len(t), NUM_CONTEXT_BINS))
         by_stroke = np.zeros((len(t), len(style.strokes)))
         for k in range(w.shape[1]):
             by_bin[:, bins[k]] += w[:, k]
             by_stroke[:, plan.stroke[k]] += w[:, k]
-        out.append({"bins": by_bin, "strokes": by_stroke, "poses": clip.poses})
+            if read is not None and (i, int(plan.syllable[k])) in read:
+                by_read[:, read[i, int(plan.syllable[k])]] += w[:, k]
+        out.append({"bins": by_bin, "read": by_read, "strokes": by_stroke, "poses": clip.poses})
     return out
+
+
+def probe_readings(agent: Agent, speaker: synthetic.SpeakerData) -> tuple[dict, dict, float]:
+    """The context bin a U-Net-feature probe (``bench_probe.py``, fitted on the whole train
+    split) reads for every stressed syllable of the train and test clips, and its held-out
+    accuracy."""
+    from bench_probe import fit_probe, syllable_rows
+
+    train, test = syllable_rows(agent, speaker, "train"), syllable_rows(agent, speaker, "test")
+    probe = fit_probe(train, "unet", "bin")
+
+    def read(rows: dict) -> dict[tuple[int, int], int]:
+        bins = probe.predict(rows["unet"])
+        keys = zip(rows["clip"], rows["syllable"], bins, strict=True)
+        return {(int(c), int(k)): int(b) for c, k, b in keys}
+
+    return read(train), read(test), float(probe.score(test["unet"], test["bin"]))
 
 
 def windows_of(clips: list[dict], starts: list[tuple[int, int]], key: str):
@@ -76,12 +106,15 @@ def main() -> None:
     parser.add_argument("--alpha", type=float, default=1.0, help="ridge penalty")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    stats = Agent.load(args.source, device="cpu").stats
+    agent = Agent.load(args.source, device="cpu")
+    stats = agent.stats
     corpus = synthetic.make_corpus(seed=0)
     rows = []
     for name in args.targets.split(","):
         speaker = corpus.speaker(name)
-        train_clips, test_clips = clip_features(speaker, "train"), clip_features(speaker, "test")
+        read_train, read_test, accuracy = probe_readings(agent, speaker)
+        train_clips = clip_features(speaker, "train", read_train)
+        test_clips = clip_features(speaker, "test", read_test)
         # The regenerated clips are the experience's clips, in order.
         assert np.allclose(train_clips[0]["poses"], speaker.train.clips[0].poses, atol=1e-5)
         assert np.allclose(test_clips[-1]["poses"], speaker.test.clips[-1].poses, atol=1e-5)
@@ -105,8 +138,9 @@ def main() -> None:
                 "speaker": name,
                 "seed": seed,
                 "median": score_windows(median, test_exp, stats)["pck"],
+                "probe-accuracy": accuracy,
             }
-            for key in ("bins", "strokes"):
+            for key in ("bins", "read", "strokes"):
                 for label, spans in (
                     ("2min", [(c, s, s + WINDOW) for c, s in two_min]),
                     ("all", whole),
