@@ -272,6 +272,7 @@ def table(args) -> None:
             joint = rows.get("joint (benchmark cell)")
             if joint:
                 _targets(summary[corpus], variants, joint)
+            _motion_targets(rs, variants, Path(benches[corpus]))
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=1))
 
@@ -294,6 +295,60 @@ def _targets(rows: dict, variants: list[str], joint: dict[int, dict]) -> None:
             for s in both
         )
         print(f"| {v} | {len(both)} | {p:.1%} | {f:.2f}× | {each} |")
+
+
+def _motion_targets(records: list[dict], variants: list[str], folder: Path) -> None:
+    """Issue 11's per-speaker targets, means over the seeds: PCK margin over the better of
+    ``median`` and ``retrieval`` (≥ 0.03; per seed, on that seed's subset), diversity ratio
+    (≥ 0.85), BC relative to the truth's (within 10 %) and PCK grounding gap (≥ 0.05)."""
+    speakers = list(dict.fromkeys(r["speaker"] for r in records))
+    base = {}
+    for seed in sorted({r["seed"] for r in records}):
+        path = folder / "baselines" / f"seed{seed}.json"
+        if path.is_file():
+            base[seed] = json.loads(path.read_text())["scores"]
+    if not base:
+        return
+    print(f"\nissue 11 per speaker ({' / '.join(speakers)}), means over seeds:")
+    print("| variant | seeds | PCK − max(median, retrieval) | diversity | BC / truth's − 1 | "
+          "grounding gap PCK | targets met |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for v in variants:
+        cols: dict[str, list[float]] = {k: [] for k in ("margin", "div", "bc", "gap")}
+        seeds_used: set[int] = set()
+        for s in speakers:
+            rs = [
+                r for r in records if r["variant"] == v and r["speaker"] == s and r["seed"] in base
+            ]
+            seeds_used |= {r["seed"] for r in rs}
+            b = {r["seed"]: base[r["seed"]][s] for r in rs}
+            best = [
+                max(b[r["seed"]]["median"]["pck"], b[r["seed"]]["retrieval"]["pck"]) for r in rs
+            ]
+            cols["margin"].append(
+                float(np.mean([r["pck"] - m for r, m in zip(rs, best, strict=True)]))
+            )
+            cols["div"].append(float(np.mean([r["diversity"] for r in rs])))
+            cols["bc"].append(
+                float(np.mean([r["bc"] / b[r["seed"]]["truth"]["bc"] - 1 for r in rs]))
+            )
+            cols["gap"].append(float(np.mean([r["grounding_pck"] for r in rs])))
+        met = (
+            sum(m >= 0.03 for m in cols["margin"]),
+            sum(d >= 0.85 for d in cols["div"]),
+            sum(abs(x) <= 0.10 for x in cols["bc"]),
+            sum(g >= 0.05 for g in cols["gap"]),
+        )
+        n = len(speakers)
+        print(
+            f"| {v} | {len(seeds_used)} | "
+            + " | ".join(
+                " / ".join(f"{x:+.3f}" if k in ("margin",) else f"{x:.2f}" if k == "div"
+                           else f"{x:+.1%}" if k == "bc" else f"{x:.3f}" for x in cols[k])
+                for k in ("margin", "div", "bc", "gap")
+            )
+            + f" | PCK {met[0]}/{n}, div {met[1]}/{n}, BC {met[2]}/{n}, gap {met[3]}/{n} |"
+        )  # fmt: skip
 
 
 def main() -> None:
