@@ -127,11 +127,9 @@ def main() -> None:
         assert len(test_starts) == len(test_exp.poses)
         for seed in [int(s) for s in args.seeds.split(",")]:
             subset = speaker.train.subset(minutes=2, seed=seed)
-            # The subset's 28 chunks, drawn as Experience.subset draws them (the ridge is per
-            # frame, so the frames of the chunks are its whole training set).
-            chunks = speaker.train.chunks(WINDOW)
-            picked = np.random.default_rng(seed).choice(len(chunks), size=28, replace=False)
-            two_min = [chunks[i] for i in picked]
+            # The subset's chunks (the ridge is per frame, so their frames are its whole
+            # training set).
+            two_min = speaker.train.subset_chunks(minutes=2, seed=seed)
             whole = [(c, 0, len(clip["poses"])) for c, clip in enumerate(train_clips)]
             median = median_baseline(subset, speaker.test)
             row = {

@@ -34,6 +34,7 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
 from personalize import Agent, synthetic
+from personalize.data.audio import AUDIO_FPS
 from personalize.data.experience import WINDOW, audio_span
 from personalize.data.poses import FPS
 from personalize.synthetic.gestures import _PITCH_TERTILE, context_bins
@@ -63,8 +64,9 @@ def syllable_rows(agent: Agent, speaker: synthetic.SpeakerData, split: str) -> d
             w, t = divmod(f, WINDOW)
             if w >= len(starts):
                 continue
-            a0 = round(f * 100 / FPS)
-            mel = clip.features[max(0, a0 - 13) : a0 + 14].mean(axis=0)
+            a0 = round(f * AUDIO_FPS / FPS)
+            half = round(2 * AUDIO_FPS / FPS)  # ±2 pose frames
+            mel = clip.features[max(0, a0 - half) : a0 + half + 1].mean(axis=0)
             feats["mel"].append(np.concatenate([mel, mel - mel_mean]))
             feats["encoder"].append(enc[w, :, t])
             feats["unet"].append(ctx[w, :, t])

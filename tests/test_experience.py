@@ -122,6 +122,15 @@ def test_subset_two_minutes_is_28_windows_and_deterministic():
     assert sub.speaker == "ann" and sub.source == "test"
 
 
+def test_subset_chunks_are_the_frames_the_subset_holds():
+    exp = traced_experience(*[450] * 10)
+    chunks = exp.subset_chunks(minutes=2, seed=4)
+    assert len(chunks) == 28 and len(set(chunks)) == 28
+    drawn = np.concatenate([exp.clips[c].poses[s : s + WINDOW] for c, s in sorted(chunks)])
+    held = np.concatenate([clip.poses for clip in exp.subset(minutes=2, seed=4).clips])
+    np.testing.assert_array_equal(drawn, held)
+
+
 def test_subset_of_ten_minutes_is_140_windows():
     exp = traced_experience(*[64 * 15] * 10)  # 150 chunks
     assert exp.subset(minutes=10, seed=3).num_windows(hop=WINDOW) == 140

@@ -278,6 +278,16 @@ class Experience:
         Raises:
             DataError: if the experience holds fewer windows than asked for.
         """
+        return self._from_chunks(self.subset_chunks(minutes, seed, length), length)
+
+    def subset_chunks(
+        self, minutes: float, seed: int = 0, length: int = WINDOW
+    ) -> list[tuple[int, int]]:
+        """The ``(clip index, start frame)`` chunks :meth:`subset` draws, in draw order.
+
+        Raises:
+            DataError: as :meth:`subset`.
+        """
         if isinstance(minutes, bool) or not isinstance(minutes, int | float | np.number):
             raise DataError(f"minutes must be a number, got {type(minutes).__name__}")
         if not (np.isfinite(minutes) and minutes > 0):
@@ -295,7 +305,7 @@ class Experience:
             )
         rng = np.random.default_rng(seed)
         picked = rng.choice(len(chunks), size=wanted, replace=False)
-        return self._from_chunks((chunks[i] for i in picked), length)
+        return [chunks[i] for i in picked]
 
     def split(
         self, test_fraction: float = 0.2, seed: int = 0, length: int = WINDOW
