@@ -18,6 +18,7 @@ import copy
 import json
 import math
 import time
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ from personalize.errors import (
     ConfigError,
     DataError,
     DivergenceError,
+    ForgettingWarning,
     PersonalizeError,
 )
 from personalize.evaluation import evaluate_model
@@ -74,6 +76,9 @@ class LearningReport:
     """Scores of the trivial baselines on the same held-out slice as ``metrics``
     (:func:`personalize.baselines.baseline_scores`: ``median``, ``retrieval``, ``source``,
     ``truth``); empty when nothing was held out."""
+    not_rehearsed: list[str] = field(default_factory=list)
+    """Earlier speakers whose shared weights this learning changed without rehearsing them
+    (they may be forgotten; a :class:`~personalize.errors.ForgettingWarning` said so first)."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (without the per-step history)."""
@@ -484,6 +489,15 @@ class Agent(SpeakerPacksMixin):
             plugins=list(plugins),
             adapters={k: v for k, v in self.adapters.items() if k != name},
         )
+        not_rehearsed = self._not_rehearsed(plugin, ctx)
+        if not_rehearsed:
+            warnings.warn(
+                f"learning {name!r} with {strategy} changes the shared weights without "
+                f"rehearsing {', '.join(map(repr, not_rehearsed))}: they may be forgotten "
+                "(docs/strategies.md, 'What each strategy rehearses')",
+                ForgettingWarning,
+                stacklevel=2,
+            )
         start = time.perf_counter()
         try:
             outcome = plugin.learn(ctx)
@@ -549,7 +563,22 @@ class Agent(SpeakerPacksMixin):
             memory_bytes=sum(m.nbytes for m in self.memory.values()),
             history=outcome.history,
             baselines=baselines,
+            not_rehearsed=not_rehearsed,
         )
+
+    def _not_rehearsed(self, plugin, ctx) -> list[str]:
+        """Known speakers (other than the one being learned) that learning with ``plugin``
+        puts at risk: the strategy changes the shared weights and does not rehearse them.
+        Adapter speakers always are: their adapters are deltas on the weights that change,
+        and no strategy rehearses an adapter's output."""
+        if not plugin.trains_shared_weights:
+            return []
+        rehearsed = plugin.rehearsed_rows(ctx)
+        return [
+            s.name
+            for s in self.registry.speakers
+            if s.name != ctx.speaker and (s.name in ctx.adapters or s.row not in rehearsed)
+        ]
 
     # -- generation and evaluation ------------------------------------------------------
     def stream(self, speaker: str, **settings: Any) -> GestureStream:

@@ -36,6 +36,7 @@ from avalanche.training.utils import trigger_plugins
 from torch.utils.data import TensorDataset
 
 from personalize import metrics
+from personalize.continual import forgetting_measured
 from personalize.data.experience import WINDOW, Experience
 from personalize.data.poses import PoseStats
 from personalize.inference import generate_windows
@@ -238,10 +239,11 @@ class PersonalizeTemplate(BaseTemplate):
 
     def _train_exp(self, experience, eval_streams=None, **kwargs):
         i = experience.current_experience
-        report = self.agent.learn_speaker(
-            self.streams.speakers[i], self.streams.train[i], strategy=self.strategy_name,
-            **self.settings,
-        )  # fmt: skip
+        with forgetting_measured():  # the evaluation streams measure it
+            report = self.agent.learn_speaker(
+                self.streams.speakers[i], self.streams.train[i], strategy=self.strategy_name,
+                **self.settings,
+            )  # fmt: skip
         self.reports.append(report)
         self.model = self.agent.model
         self.clock.train_iterations += report.iterations

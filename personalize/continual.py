@@ -17,7 +17,8 @@ each step to disk and resumes, the demo prints a table after each step.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Mapping, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from personalize.data.experience import Experience
+from personalize.errors import ForgettingWarning
 
 if TYPE_CHECKING:  # pragma: no cover
     from personalize.agent import Agent, LearningReport
@@ -123,6 +125,16 @@ def score_learned(
     return row, poses
 
 
+@contextlib.contextmanager
+def forgetting_measured() -> Iterator[None]:
+    """Silence :class:`~personalize.errors.ForgettingWarning` inside a continual protocol: the
+    protocol chooses what each strategy rehearses and measures the forgetting (the R matrix)
+    rather than warning about it."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ForgettingWarning)
+        yield
+
+
 def continual_run(
     agent: Agent,
     tasks: Sequence[Task],
@@ -162,13 +174,14 @@ def continual_run(
     steps: list[Step] = []
     for i in range(len(done), m):
         task = tasks[i]
-        report = agent.learn_speaker(
-            task.name,
-            task.train,
-            strategy=strategy,
-            progress=label(i, task) if label is not None else False,
-            **settings,
-        )
+        with forgetting_measured():
+            report = agent.learn_speaker(
+                task.name,
+                task.train,
+                strategy=strategy,
+                progress=label(i, task) if label is not None else False,
+                **settings,
+            )
         with status("scoring held-out data") if status is not None else contextlib.nullcontext():
             row, poses = score_learned(agent, tasks[: i + 1], m)
             step = Step(i, task, report, row, poses)

@@ -51,3 +51,9 @@ class DivergenceError(PersonalizeError, FloatingPointError):
     Raised when a learning run's losses or weights stop being finite (nothing is committed) and
     when a model generates non-finite poses (nothing is returned or written).
     """
+
+
+class ForgettingWarning(UserWarning):
+    """Learning a speaker changes weights that earlier speakers share without rehearsing some
+    of them: those speakers may be forgotten (e.g. ``replay`` after ``cdiffgan`` speakers,
+    whose memory holds inputs only, or any shared-weight strategy after adapter speakers)."""

@@ -130,6 +130,7 @@ def warm_start(
 class Adapter(Strategy):
     name = "adapter"
     keeps = "nothing"
+    trains_shared_weights = False
     Config = AdapterConfig
     summary = "Private low-rank adapter per speaker on a frozen shared generator: no forgetting."
 

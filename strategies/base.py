@@ -149,6 +149,17 @@ class LearningContext:
         )
         return self.current_bank
 
+    def kept(self, tensor: str, kind: Keeps | None = None) -> list[SpeakerMemory]:
+        """The memories of earlier speakers that hold ``tensor`` windows (``"audio"`` or
+        ``"poses"``), of ``kind`` when given: what a rehearsing strategy can draw on."""
+        return [
+            m
+            for m in self.memory.values()
+            if m.row in self.old_rows
+            and len(m.tensors.get(tensor, ()))
+            and (kind is None or m.kind == kind)
+        ]
+
     def memory_bank(self, memory: SpeakerMemory) -> WindowBank:
         """An old speaker's kept real windows as a bank (real data, not the current speaker)."""
         centers = self.model.mode_centers.cpu().numpy()
@@ -182,6 +193,9 @@ class Strategy:
     trains_old_rows: ClassVar[bool] = False
     """Whether the definition trains earlier speakers' style rows (replayed or aligned old
     speaker ids); False promises that their rows stay bit-identical."""
+    trains_shared_weights: ClassVar[bool] = True
+    """Whether learning changes the generator weights every speaker shares (``adapter``
+    trains a private adapter instead)."""
 
     def __init__(self, config: StrategyConfig | None = None, **settings):
         if config is not None and settings:
@@ -206,6 +220,13 @@ class Strategy:
 
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         raise NotImplementedError
+
+    def rehearsed_rows(self, ctx: LearningContext) -> set[int]:
+        """Style rows of the earlier speakers this strategy's definition rehearses while it
+        changes the shared weights (from kept memory or from G_{j-1}). None by default:
+        fine-tuning rehearses nothing. The agent warns, before training, about every other
+        known speaker (:class:`~personalize.errors.ForgettingWarning`)."""
+        return set()
 
     # -- helpers shared by the strategies -------------------------------------------------
     def trainable(self, model: GestureModel) -> list[torch.nn.Parameter]:

@@ -93,8 +93,7 @@ class Reminiscences:
         self.banks = [
             WindowBank(m.windows(), ctx.stats, m.row, keep_poses=False, adversarial=False,
                        current=False, device=ctx.device)
-            for m in ctx.memory.values()
-            if "audio" in m.tensors and m.row in ctx.old_rows
+            for m in ctx.kept("audio")
         ]  # fmt: skip
         for bank in self.banks:
             bank.set_targets(*pseudo_targets(self.previous.generator, bank.all(), centers, chunk))
@@ -115,6 +114,9 @@ class CDiffGAN(DiffGAN):
     trains_old_rows = True  # remembered rows carry old speaker ids and the style table trains
     Config = CDiffGANConfig
     summary = "DiffGAN + reminiscences of old speakers' inputs + crossmodal alignment."
+
+    def rehearsed_rows(self, ctx: LearningContext) -> set[int]:
+        return {m.row for m in ctx.kept("audio")}  # the reminiscences' speakers
 
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         bank = ctx.new_bank()

@@ -47,11 +47,10 @@ class Joint(Strategy):
 
     def banks(self, ctx: LearningContext) -> list[WindowBank]:
         """The new speaker's bank, then one per old speaker whose memory holds real poses."""
-        banks = [ctx.new_bank()]
-        for memory in ctx.memory.values():
-            if memory.kind == "real data" and len(memory.tensors.get("poses", ())):
-                banks.append(ctx.memory_bank(memory))
-        return banks
+        return [ctx.new_bank(), *(ctx.memory_bank(m) for m in ctx.kept("poses", "real data"))]
+
+    def rehearsed_rows(self, ctx: LearningContext) -> set[int]:
+        return {m.row for m in ctx.kept("poses", "real data")}
 
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         loop = self.run_loop(ctx, per_speaker_mix(self.banks(ctx), self.config.batch_size))

@@ -140,6 +140,9 @@ class MerganJTR(Strategy):
     summary = "MeRGAN joint training with replay: G_{j-1}'s pseudo pairs for old ids as real."
     trains_old_rows = True
 
+    def rehearsed_rows(self, ctx: LearningContext) -> set[int]:
+        return set(ctx.old_rows)  # G_{j-1} replays every old speaker id
+
     def batches(self, ctx: LearningContext, bank: WindowBank) -> Callable[[GanLoop], Batch]:
         """The batch function: new-speaker real rows, then pseudo pairs of old speakers."""
         size = self.config.batch_size

@@ -85,6 +85,9 @@ class MerganRA(Strategy):
     summary = "MeRGAN replay alignment: keep G_j close to G_{j-1} on old speaker ids."
     trains_old_rows = True
 
+    def rehearsed_rows(self, ctx: LearningContext) -> set[int]:
+        return set(ctx.old_rows)  # G_{j-1} replays every old speaker id
+
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         bank = ctx.new_bank()
         plugin = ReplayAlignment(ctx.previous.generator, ctx.old_rows, self.config.ra_weight)

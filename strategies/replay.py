@@ -221,6 +221,10 @@ class Replay(Strategy):
     summary = "Mix real windows of old speakers from a bounded reservoir buffer into each batch."
     trains_old_rows = True
 
+    def rehearsed_rows(self, ctx: LearningContext) -> set[int]:
+        buffer = ReplayBuffer(ctx.memory, self.config.capacity, self.config.seed)
+        return {m.row for m in buffer.entries.values() if len(m.tensors["audio"])}
+
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         buffer = ReplayBuffer(ctx.memory, self.config.capacity, self.config.seed)
         plugin = ReplayPlugin(

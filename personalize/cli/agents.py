@@ -35,6 +35,7 @@ from personalize.cli.output import (
     progress_label,
     scores_table,
     spinner,
+    warnings_as_notes,
 )
 from personalize.errors import ConfigError, DataError
 
@@ -271,16 +272,17 @@ def add_speaker(
                 f"(agent version {agent.version})",
                 markup=False,
             )
-        report = agent.learn_speaker(
-            name,
-            exp,
-            strategy,
-            replace=replace,
-            license=license,
-            progress=progress_label(f"learning {name} ({strategy})", not as_json),
-            data_quality=quality,
-            **config,
-        )
+        with warnings_as_notes():
+            report = agent.learn_speaker(
+                name,
+                exp,
+                strategy,
+                replace=replace,
+                license=license,
+                progress=progress_label(f"learning {name} ({strategy})", not as_json),
+                data_quality=quality,
+                **config,
+            )
     if as_json:
         print_json(report.to_dict())
         return

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -51,6 +52,28 @@ def _json_default(value: Any) -> Any:
 def note(message: str) -> None:
     """Print ``note: message`` on stderr (something skipped, not an error)."""
     err.print(f"note: {message}", markup=False)
+
+
+@contextmanager
+def warnings_as_notes() -> Iterator[None]:
+    """Show the SDK's :class:`~personalize.errors.ForgettingWarning` as one ``warning: ...``
+    line on stderr instead of Python's ``file:line`` form; other warnings as Python shows
+    them."""
+    from personalize.errors import ForgettingWarning
+
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, ForgettingWarning):
+            err.print(f"warning: {message}", markup=False, style="yellow")
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
 
 
 def fmt(value: Any, digits: int = 3) -> str:
