@@ -108,13 +108,7 @@ def warm_start(
         poses, _ = AdaptedGenerator(base, candidate)(batch.audio, speaker, batch.text)
         return float((poses - batch.target).abs().mean())
 
-    same = [
-        name
-        for name, other in sorted(known.items())
-        if other.targets == adapter.targets
-        and sorted(other.shift_targets) == sorted(adapter.shift_targets)
-        and (other.rank, other.alpha) == (adapter.rank, adapter.alpha)
-    ]
+    same = [name for name, other in sorted(known.items()) if not adapter.layout_difference(other)]
     best, best_error = None, error(adapter)
     for name in same:
         other = copy.copy(known[name])  # a view with the new speaker's row, never written

@@ -239,3 +239,13 @@ def test_a_warm_start_begins_from_the_known_adapter_that_fits_the_new_data(tiny_
     tiny_agent.learn_speaker(t1.name, t1.train.subset(minutes=1), strategy="adapter",
                              warm_start=True, **FAST)  # fmt: skip
     assert np.array_equal(tiny_agent.generate(features=features, speaker=t0.name), old)
+
+
+def test_layout_difference_names_what_differs(tiny_agent):
+    gen = tiny_agent.model.generator
+    base = SpeakerAdapter(gen, row=0, rank=2, shifts=["output"])
+    assert base.layout_difference(SpeakerAdapter(gen, row=0, rank=2, shifts=["output"])) is None
+    assert base.layout_difference(SpeakerAdapter(gen, row=0, rank=3, shifts=["output"])) == "rank"
+    assert base.layout_difference(SpeakerAdapter(gen, row=0, rank=2)) == "shifted parameters"
+    other_alpha = SpeakerAdapter(gen, row=0, rank=2, alpha=2.0, shifts=["output"])
+    assert base.layout_difference(other_alpha) == "low-rank blocks and alpha"

@@ -229,14 +229,22 @@ class SpeakerAdapter(nn.Module):
                 target.copy_(v.to(device))
         return adapter
 
+    def layout_difference(self, other: SpeakerAdapter) -> str | None:
+        """What keeps ``other`` from having this adapter's layout (the same low-rank
+        parameters and alpha, shifted parameters and rank: the same tensor names and shapes),
+        or None when it has it. Blending and warm starts need the same layout."""
+        if self.targets != other.targets or self.alpha != other.alpha:
+            return "low-rank blocks and alpha"
+        if sorted(self.shift_targets) != sorted(other.shift_targets):
+            return "shifted parameters"
+        if self.rank != other.rank:
+            return "rank"
+        return None
+
     def blended(self, other: SpeakerAdapter, weight: float, row: int) -> SpeakerAdapter:
         """The exact interpolation (1 − w)·self + w·other, as a rank-2r adapter at ``row``."""
-        if self.targets != other.targets or self.alpha != other.alpha:
-            raise ConfigError("only adapters of the same blocks and alpha can be blended")
-        if sorted(self.shift_targets) != sorted(other.shift_targets):
-            raise ConfigError("only adapters with the same shifted parameters can be blended")
-        if self.rank != other.rank:
-            raise ConfigError("only adapters of the same rank can be blended")
+        if (difference := self.layout_difference(other)) is not None:
+            raise ConfigError(f"only adapters of the same {difference} can be blended")
         mix = SpeakerAdapter.__new__(SpeakerAdapter)
         nn.Module.__init__(mix)
         mix.row, mix.rank, mix.alpha = row, 2 * self.rank, self.alpha
