@@ -96,3 +96,12 @@ def test_the_continual_protocol_silences_it(tiny_agent, tiny_corpus):
         with forgetting_measured():
             report = tiny_agent.learn_speaker("maher", _exp(tiny_corpus), "finetune", **FAST)
     assert report.not_rehearsed and not caught
+
+
+def test_as_an_error_it_refuses_the_run_before_training(tiny_agent, tiny_corpus):
+    version, names = tiny_agent.version, tiny_agent.registry.names()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ForgettingWarning)
+        with pytest.raises(ForgettingWarning):
+            tiny_agent.learn_speaker("maher", _exp(tiny_corpus), "finetune", **FAST)
+    assert tiny_agent.version == version and tiny_agent.registry.names() == names
