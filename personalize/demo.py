@@ -42,6 +42,7 @@ from personalize.continual import (
     Step,
     Task,
     continual_run,
+    forgetting_measured,
     higher_is_better,
     plot_forgetting,
     r_matrices,
@@ -297,10 +298,11 @@ def estimate_demo(
         pre_setup = max(0.0, time.perf_counter() - t0 - pre.total())
         learn = _IterationTimer()
         t0 = time.perf_counter()
-        probe.learn_speaker(
-            first.name, first.train, strategy, iterations=PROBE_ITERATIONS, seed=seed,
-            plugins=[learn],
-        )  # fmt: skip
+        with forgetting_measured():  # as the demo's own run (continual_run) is
+            probe.learn_speaker(
+                first.name, first.train, strategy, iterations=PROBE_ITERATIONS, seed=seed,
+                plugins=[learn],
+            )  # fmt: skip
         learn_setup = max(0.0, time.perf_counter() - t0 - learn.total())
         t0 = time.perf_counter()
         probe.evaluate(first.test, speaker=first.name)
