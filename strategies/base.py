@@ -223,8 +223,8 @@ class Strategy:
 
     def rehearsed_rows(self, ctx: LearningContext) -> set[int]:
         """Style rows of the earlier speakers this strategy's definition rehearses while it
-        changes the shared weights (from kept memory or from G_{j-1}). None by default:
-        fine-tuning rehearses nothing. The agent warns, before training, about every other
+        changes the shared weights (from kept memory or from G_{j-1}). The empty set by
+        default: fine-tuning rehearses nobody. The agent warns, before training, about every other
         known speaker (:class:`~personalize.errors.ForgettingWarning`)."""
         return set()
 

@@ -222,6 +222,8 @@ class Replay(Strategy):
     trains_old_rows = True
 
     def rehearsed_rows(self, ctx: LearningContext) -> set[int]:
+        # The same seeded buffer learn() builds, so a speaker a capacity evicts entirely is
+        # named; without a capacity this only filters the memory (no copy, no draw).
         buffer = ReplayBuffer(ctx.memory, self.config.capacity, self.config.seed)
         return {m.row for m in buffer.entries.values() if len(m.tensors["audio"])}
 
