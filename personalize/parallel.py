@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -118,9 +117,9 @@ def learn_packs(jobs: Sequence[PackJob], workers: int = 1) -> list[str]:
     """Run ``jobs`` with ``workers`` processes (1: in this process); returns the pack paths."""
     if workers <= 1:
         return [learn_pack(job) for job in jobs]
-    import multiprocessing as mp
+    from personalize.workers import process_pool
 
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    with process_pool(workers) as pool:
         return list(pool.map(learn_pack, jobs))
 
 

@@ -426,19 +426,17 @@ def _run_cells_in_parallel(
     not a terminal (a log), its loops' plain progress lines; live bars of several processes
     would overwrite each other on a terminal, so there they show none.
     """
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
+
+    from personalize.workers import process_pool
 
     threads = max(1, available_cores() // workers)
     done: dict[tuple[str, int], dict] = {}
     from personalize.progress import _stderr_is_terminal, say
 
     bars = progress and not _stderr_is_terminal()  # in a log: the loops' plain lines
-    with ProcessPoolExecutor(
-        workers,
-        mp_context=mp.get_context("spawn"),
-        initializer=_init_worker,
-        initargs=(config.model_dump_json(), threads, progress, bars),
+    with process_pool(
+        workers, _init_worker, (config.model_dump_json(), threads, progress, bars)
     ) as pool:
         futures = {
             pool.submit(_cell_job, s, seed, str(out), (k + 1, len(keys))): (s, seed)
