@@ -233,6 +233,23 @@ def test_records_of_older_runs_report_with_blank_cells(small_run, tmp_path):
     assert "| finetune |" in (tmp_path / "report.md").read_text()
 
 
+def test_one_seed_reports_means_without_a_spread_two_seeds_with_one(small_run):
+    import copy
+
+    from personalize.benchmark.report import markdown_table, per_speaker_table
+
+    _, result = small_run
+    one = markdown_table(summarize(result), 2.0)
+    assert "±" not in one  # one seed: its spread is unknown, not 0
+    assert "±" not in per_speaker_table(result, "pck", "PCK", ".3f")
+    two = copy.deepcopy(result)
+    two["cells"].append({**copy.deepcopy(result["cells"][0]), "seed": 1})
+    finetune = next(line for line in markdown_table(summarize(two), 2.0).splitlines()
+                    if line.startswith("| finetune |"))  # fmt: skip
+    assert "| finetune | 2 |" in finetune and " ± 0.000 |" in finetune
+    assert "±" in per_speaker_table(two, "pck", "PCK", ".3f")
+
+
 def test_the_source_folder_records_its_key_and_refuses_another(small_run, tmp_path):
     import shutil
 

@@ -91,8 +91,8 @@ def summarize_baselines(result: dict) -> dict[str, dict]:
     return out
 
 
-def per_speaker(result: dict, key: str) -> dict[str, dict[str, tuple[float, float]]]:
-    """``{row: {speaker: (mean, std)}}`` of the final ``key`` per target speaker.
+def per_speaker(result: dict, key: str) -> dict[str, dict[str, tuple[float, float, int]]]:
+    """``{row: {speaker: (mean, std, seeds)}}`` of the final ``key`` per target speaker.
 
     Rows are the strategies (R[M-1][j] over seeds) then the baselines (over seeds).
     """
@@ -113,7 +113,7 @@ def per_speaker(result: dict, key: str) -> dict[str, dict[str, tuple[float, floa
                     table.setdefault(which, {}).setdefault(name, []).append(float(value))
     return {
         row: {
-            n: (float(np.nanmean(v)), float(np.nanstd(v)))
+            n: (float(np.nanmean(v)), float(np.nanstd(v)), int(np.count_nonzero(~np.isnan(v))))
             for n, v in by.items()
             if not np.all(np.isnan(v))
         }
@@ -121,12 +121,17 @@ def per_speaker(result: dict, key: str) -> dict[str, dict[str, tuple[float, floa
     }
 
 
+def _format_spread(mean: float, std: float, seeds: int, fmt: str) -> str:
+    """``mean ± std``; the mean alone from one seed, whose spread is unknown, not 0."""
+    return f"{mean:{fmt}} ± {std:{fmt}}" if seeds > 1 else f"{mean:{fmt}}"
+
+
 def _pm(entry: dict, key: str, fmt: str) -> str:
     """``mean ± std`` of a summary entry ('' when the key is missing or NaN: older runs)."""
     mean, std = entry["mean"].get(key), entry["std"].get(key)
     if mean is None or not np.isfinite(mean):
         return ""
-    return f"{mean:{fmt}} ± {std:{fmt}}"
+    return _format_spread(mean, std, len(entry["seeds"]), fmt)
 
 
 def markdown_table(
@@ -180,7 +185,7 @@ def per_speaker_table(result: dict, key: str, label: str, fmt: str) -> str:
     ]
     for row, by in table.items():
         name = f"*{row}* (baseline)" if row in BASELINE_ROWS else row
-        cells = [f"{by[n][0]:{fmt}} ± {by[n][1]:{fmt}}" if n in by else "" for n in speakers]
+        cells = [_format_spread(*by[n], fmt) if n in by else "" for n in speakers]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -201,7 +206,8 @@ def write_report(result: dict, out: str | Path, data=None) -> Path:
         "",
         f"{len(result['cells'])} cells: strategies {', '.join(summary)} × seeds {seeds}, "
         f"{minutes:g} min per new speaker, preset `{result['config']['preset']}`, data "
-        f"`{result['config']['data'] or 'synthetic'}`. Mean ± std over seeds. Forgetting is "
+        f"`{result['config']['data'] or 'synthetic'}`. Mean ± std over seeds (the mean alone "
+        "where one seed finished). Forgetting is "
         "positive when a speaker got worse than its best (SPEC 6). Baselines, per target "
         "speaker from each seed's training subset and averaged over the targets: *median* "
         "(its median training pose in every frame), *retrieval* (the poses of the training "
