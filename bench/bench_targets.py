@@ -92,7 +92,7 @@ CHECKS = (
 COLUMNS = (  # measure, format, scale, the target it is checked against
     ("pck", ".3f", 1.0, None),
     ("margin", "+.3f", 1.0, "margin"),
-    ("diversity", ".2f", 1.0, "diversity"),
+    ("diversity", ".3f", 1.0, "diversity"),
     ("bc_vs_truth", "+.1f", 100.0, "bc_vs_truth"),
     ("grounding_pck", ".3f", 1.0, "grounding_pck"),
 )
