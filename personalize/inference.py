@@ -8,11 +8,60 @@ import torch
 from personalize.data.audio import AUDIO_FPS
 from personalize.data.experience import Windows
 from personalize.data.poses import FPS, PoseStats
-from personalize.errors import AudioError, DivergenceError
+from personalize.errors import AudioError, ConfigError, DivergenceError
 from personalize.model import GestureModel
 
 CHUNK_BATCH = 64
 """Windows per forward pass when generating long audio."""
+
+CROSSFADE_BLEND = 8
+"""Frames (0.53 s) over which :func:`generate_sequence` blends one window into the next.
+
+Each frame comes from the middle half of one window, except these frames around each seam,
+where two windows are averaged. Blending across the whole 32-frame overlap (the scheme before
+0.2) averaged every frame of two windows, which smooths away motion: the adapter's held-out
+clips kept 0.49-0.82 of the truth's spread that way, against 0.51-0.87 with 8 frames, at the
+same PCK, lower FID and smaller acceleration error, with no seam faster than the truth's own
+99th-percentile motion (``bench/bench_sequence.py``, numbers in docs/results.md)."""
+
+CROSSFADE_FLOOR = 1e-6
+"""Weight of a window's frames outside its blend: where no other window covers a frame (the
+clip's ends), that window alone decides it; elsewhere its share is negligible."""
+
+
+def crossfade_weights(length: int, hop: int, blend: int | None = None) -> np.ndarray:
+    """``(length, 1)`` weights of a window's frames when windows every ``hop`` frames are
+    averaged into one sequence.
+
+    Consecutive windows share ``length - hop`` frames. With ``blend``, a window has weight 1
+    on its own frames and hands over to the next window linearly over ``blend`` frames in the
+    middle of each shared stretch (``blend == length - hop`` is the full triangle). ``None``:
+    a triangle over the whole window whatever the hop (the streaming presets' shape).
+
+    Raises:
+        ConfigError: if ``blend`` does not fit the shared stretch (``1 <= blend <=
+            length - hop``, with ``length - hop - blend`` even so that it is centred).
+    """
+    if blend is None:
+        ramp = np.minimum(np.arange(1, length + 1), np.arange(length, 0, -1)).astype(np.float64)
+        return (ramp / ramp.max())[:, None]
+    shared = length - hop
+    if (
+        isinstance(blend, bool)
+        or not isinstance(blend, (int, np.integer))
+        or not (1 <= blend <= shared and (shared - blend) % 2 == 0)
+    ):
+        raise ConfigError(
+            f"a cross-fade of {blend!r} frames does not fit windows of {length} frames every "
+            f"{hop}: need 1 <= blend <= {shared} with {shared} - blend even"
+        )
+    start = (shared - blend) // 2
+    rise = np.arange(1, blend + 1, dtype=np.float64) / blend
+    weights = np.full(length, CROSSFADE_FLOOR)
+    weights[start : start + blend] = rise
+    weights[start + blend : hop + start] = 1.0
+    weights[hop + start : hop + start + blend] = rise[::-1]
+    return weights[:, None]
 
 
 def pose_frames_for(audio_frames: int) -> int:
@@ -73,15 +122,19 @@ def generate_sequence(
     speaker_row: int,
     text: np.ndarray | None = None,
     generator: torch.nn.Module | None = None,
+    blend: int | None = CROSSFADE_BLEND,
 ) -> np.ndarray:
     """Poses for audio features of any length.
 
-    The audio is cut into 64-frame windows that overlap by half; overlapping outputs are
-    cross-faded with a triangular weight so that window seams do not jump.
+    The audio is cut into 64-frame windows that overlap by half; each frame comes from the
+    middle of a window, and consecutive windows are cross-faded over ``blend`` frames around
+    each seam so that seams do not jump (:func:`crossfade_weights`; 32 or None: every frame
+    blended from two windows, the scheme before 0.2).
 
     Args:
         features: ``(T_a, 64)`` log-mel features at 100 fps.
         text: optional ``(T, D)`` text features at 15 fps.
+        blend: frames of each cross-fade (:data:`CROSSFADE_BLEND`).
 
     Returns:
         ``(T, 52, 2)`` neck-relative poses at 15 fps, ``T = round(T_a * 15 / 100)``.
@@ -97,6 +150,7 @@ def generate_sequence(
         raise AudioError("audio features contain NaN/inf values")
     frames = pose_frames_for(len(features))
     hop = WINDOW // 2
+    ramp = crossfade_weights(WINDOW, hop, blend)
     starts = list(range(0, max(1, frames - WINDOW + hop), hop)) or [0]
     audio = np.stack([audio_span(features, s, WINDOW) for s in starts])
     text_w = None
@@ -109,8 +163,6 @@ def generate_sequence(
     total = starts[-1] + WINDOW
     acc = np.zeros((total, z.shape[-1]), np.float64)
     weight = np.zeros((total, 1), np.float64)
-    ramp = np.minimum(np.arange(1, WINDOW + 1), np.arange(WINDOW, 0, -1)).astype(np.float64)
-    ramp = (ramp / ramp.max())[:, None]
     for s, window in zip(starts, z, strict=True):
         acc[s : s + WINDOW] += window * ramp
         weight[s : s + WINDOW] += ramp

@@ -15,9 +15,11 @@ How it works, stage by stage:
 3. **Windows**: the generator only knows 64-frame (4.27 s) windows. The stream runs it on the
    window that ends at pose frame ``e`` for every ``e`` on a grid of step ``hop``; a window that
    would start before the stream did is left-padded with the first feature frame.
-4. **Cross-fade**: each window contributes its last ``fade`` frames, weighted by a triangle, and
-   each pose frame is the weighted mean of the windows that contributed to it, exactly as
-   ``generate_sequence`` fades its half-overlapping windows. A frame is emitted once the last
+4. **Cross-fade**: each window contributes its last ``fade`` frames, weighted by
+   :func:`~personalize.inference.crossfade_weights` (a triangle, or with ``blend`` a hand-over
+   over ``blend`` frames between windows), and each pose frame is the weighted mean of the
+   windows that contributed to it, exactly as ``generate_sequence`` fades its half-overlapping
+   windows. A frame is emitted once the last
    window that covers it has run, so the output does not depend on how the audio was chunked:
    a chunk boundary is never a seam.
 
@@ -27,7 +29,7 @@ Two settings matter (:data:`LATENCY_PRESETS`):
   comes from the ends of the two windows that cover it; the frames differ from offline
   generation (a window's last frames see no future audio) and move faster (docs/live.md has
   the numbers).
-- ``"offline"`` (``hop=32, fade=64``): the offline scheme itself; the frames equal
+- ``"offline"`` (``hop=32, fade=64, blend=8``): the offline scheme itself; the frames equal
   ``generate_sequence``'s, at the price of up to 4.3 s of lookahead.
 
 Models with a text stream cannot stream (there is no live text): they raise ConfigError.
@@ -54,7 +56,12 @@ from personalize.data.audio import (
 from personalize.data.experience import AUDIO_WINDOW, WINDOW
 from personalize.data.poses import FPS, PoseStats
 from personalize.errors import AudioError, ConfigError
-from personalize.inference import generate_windows, pose_frames_for
+from personalize.inference import (
+    CROSSFADE_BLEND,
+    crossfade_weights,
+    generate_windows,
+    pose_frames_for,
+)
 from personalize.model import GestureModel
 from personalize.model.adapters import AdaptedGenerator
 
@@ -67,15 +74,17 @@ MAX_CHANNELS = 8
 
 @dataclass(frozen=True)
 class LatencyPreset:
-    """A window grid: run the generator every ``hop`` pose frames, fade over ``fade`` frames."""
+    """A window grid: run the generator every ``hop`` pose frames, fade over ``fade`` frames
+    (a triangle, or with ``blend`` a hand-over of ``blend`` frames: :func:`crossfade_weights`)."""
 
     hop: int
     fade: int
+    blend: int | None = None
 
 
 LATENCY_PRESETS: dict[str, LatencyPreset] = {
     "live": LatencyPreset(hop=1, fade=2),
-    "offline": LatencyPreset(hop=WINDOW // 2, fade=WINDOW),
+    "offline": LatencyPreset(hop=WINDOW // 2, fade=WINDOW, blend=CROSSFADE_BLEND),
 }
 """Named settings of :class:`GestureStream`: ``live`` (≈ 90 ms lookahead) and ``offline``
 (frames equal to :func:`~personalize.inference.generate_sequence`, up to 4.3 s lookahead)."""
@@ -185,6 +194,9 @@ class GestureStream:
         hop: pose frames between generator runs (overrides the preset).
         fade: trailing frames of each window that are cross-faded (overrides the preset);
             ``1 <= hop <= fade <= 64``.
+        blend: frames over which one window hands over to the next (overrides the preset;
+            None: a triangle over ``fade``). A preset's blend applies only when neither
+            ``hop`` nor ``fade`` is given.
         normalized: emit ``(n, 96)`` z-normalized model vectors instead of ``(n, 52, 2)`` poses.
 
     Raises:
@@ -202,6 +214,7 @@ class GestureStream:
         latency: str = "live",
         hop: int | None = None,
         fade: int | None = None,
+        blend: int | None = None,
         normalized: bool = False,
     ):
         if latency not in LATENCY_PRESETS:
@@ -209,6 +222,8 @@ class GestureStream:
                 f"unknown latency {latency!r}; choose one of {', '.join(LATENCY_PRESETS)}"
             )
         preset = LATENCY_PRESETS[latency]
+        if blend is None and hop is None and fade is None:
+            blend = preset.blend
         hop = preset.hop if hop is None else hop
         fade = preset.fade if fade is None else fade
         if not (isinstance(hop, int) and isinstance(fade, int) and 1 <= hop <= fade <= WINDOW):
@@ -226,10 +241,9 @@ class GestureStream:
         self.speaker_row = int(speaker_row)
         self.generator = _materialize(generator)
         self.sample_rate = int(sample_rate)
-        self.hop, self.fade = hop, fade
+        self.hop, self.fade, self.blend = hop, fade, blend
         self.normalized = normalized
-        ramp = np.minimum(np.arange(1, fade + 1), np.arange(fade, 0, -1)).astype(np.float64)
-        self._ramp = (ramp / ramp.max())[:, None]
+        self._ramp = crossfade_weights(fade, hop, blend)
         self._features = _FeatureStream(self.sample_rate)
         self._feat = np.zeros((0, N_MELS), np.float32)
         """Feature frames from absolute index ``self._feat_start`` on."""
