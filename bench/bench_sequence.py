@@ -11,7 +11,7 @@ of ``--seed``), makes its held-out clips both ways and scores both on the same w
 prints PCK by position inside the window for both.
 
 ``--blends`` makes the sequence with each cross-fade length (``generate_sequence``'s
-``blend``: 32 blends every frame of two windows, the scheme before 0.2; the default is
+``blend``: 32 blends every frame of two windows, the scheme of 0.1.0; the default is
 :data:`~personalize.inference.CROSSFADE_BLEND`). Blending averages two windows, which smooths
 motion away; a short blend could instead make seams jump, so the script also prints the 99th
 percentile of the clips' frame-to-frame speed and acceleration (mean over joints, pose units

@@ -18,11 +18,12 @@ CROSSFADE_BLEND = 8
 """Frames (0.53 s) over which :func:`generate_sequence` blends one window into the next.
 
 Each frame comes from the middle half of one window, except these frames around each seam,
-where two windows are averaged. Blending across the whole 32-frame overlap (the scheme before
-0.2) averaged every frame of two windows, which smooths away motion: the adapter's held-out
+where two windows are averaged. Blending across the whole 32-frame overlap (the scheme of
+0.1.0) averaged every frame of two windows, which smooths away motion: the adapter's held-out
 clips kept 0.49-0.82 of the truth's spread that way, against 0.51-0.87 with 8 frames, at the
-same PCK, lower FID and smaller acceleration error, with no seam faster than the truth's own
-99th-percentile motion (``bench/bench_sequence.py``, numbers in docs/results.md)."""
+same PCK (within 0.006) and a lower FID, with the clips' 99th-percentile speed and
+acceleration still below the truth's, so the shorter seams do not jump
+(``bench/bench_sequence.py``, numbers in docs/results.md)."""
 
 CROSSFADE_FLOOR = 1e-6
 """Weight of a window's frames outside its blend: where no other window covers a frame (the
@@ -129,7 +130,7 @@ def generate_sequence(
     The audio is cut into 64-frame windows that overlap by half; each frame comes from the
     middle of a window, and consecutive windows are cross-faded over ``blend`` frames around
     each seam so that seams do not jump (:func:`crossfade_weights`; 32 or None: every frame
-    blended from two windows, the scheme before 0.2).
+    blended from two windows, the scheme of 0.1.0).
 
     Args:
         features: ``(T_a, 64)`` log-mel features at 100 fps.
