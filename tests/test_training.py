@@ -131,7 +131,9 @@ def test_pretraining_gives_the_pinned_model_and_leaves_the_global_rng_alone(smal
     pinned = PINNED_PRETRAIN
     assert [h["d_step"] for h in result.history] == pinned["d_steps"]
     losses = [h["rec"] if "rec" in h else h["d"] for h in result.history]
-    assert losses == pytest.approx(pinned["losses"], rel=1e-5)
+    # rel 1e-4: a full-suite run on a loaded 2-core machine gave D's loss 1.03e-5 away (not
+    # reproduced alone at 1-4 threads); a change of seeding or batch order moves them by > 1e-2.
+    assert losses == pytest.approx(pinned["losses"], rel=1e-4)
     state = result.model.state_dict()
     abs_sum = sum(float(v.double().abs().sum()) for v in state.values() if v.is_floating_point())
     assert abs_sum == pytest.approx(pinned["abs_sum"], rel=1e-7)
