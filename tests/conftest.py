@@ -27,7 +27,9 @@ def pats_root() -> Path:
 # -- CLI tests (built once per session; tests that change an agent copy it first) ---------
 
 TINY_CORPUS = dict(seed=0, source_minutes=4.0, target_minutes=2.5, test_minutes=1.0)
-TINY_PRETRAIN_ITERATIONS = 400
+TINY_PRETRAIN_ITERATIONS = 200
+"""Iterations of the shared tiny source (400 until the seventh session, the suite's single
+largest cost in CI; the strategy, adapter and agent tests pass with either)."""
 
 
 @pytest.fixture(scope="session")

@@ -209,10 +209,11 @@ def _pck_cases() -> list:
 def test_learned_speaker_pck_up(name, tiny_agent, tiny_corpus, source_pck):
     """A learned speaker generates closer to its own held-out poses than the source model.
 
-    Measured on the tiny corpus (source PCK 0.33 on the first target; that target's own mean
-    pose scores 0.70): at the default lr 1e-4 nothing moves in a test's budget, and at lr 1e-3
-    finetune needs about 600 iterations of 32 — the targets' poses lie about 2 z-units from the
-    source's and Adam moves each weight by about lr per step. At lr 1e-2 on batches of 16,
+    Measured on the tiny corpus with the 400-iteration tiny source of before (source PCK 0.33
+    on the first target; that target's own mean pose scores 0.70): at the default lr 1e-4
+    nothing moves in a test's budget, and at lr 1e-3 finetune needs about 600 iterations of
+    32 — the targets' poses lie about 2 z-units from the source's and Adam moves each weight by
+    about lr per step. At lr 1e-2 on batches of 16,
     finetune reaches 0.77 after 50 iterations.
     """
     target = tiny_corpus.targets[0]
