@@ -10,6 +10,12 @@ on for as long as their current job took, training cells nobody would collect.
 that checks once a second whether its parent process is still the one that started it, and
 ends the worker at once when it is not. Finished work is already on disk; the job in flight is
 lost, as it would be in the parent.
+
+It also compiles, in the parent, the numba functions the workers would otherwise compile all at
+once (:func:`compile_numba_caches`): librosa's generalized ufuncs compile when librosa is
+imported and write numba's on-disk cache, and two processes writing that cache together can
+leave one that crashes every later process with a segmentation fault (numba issue 10128; seen
+here when the test suite first ran in parallel on a fresh install).
 """
 
 from __future__ import annotations
@@ -21,7 +27,9 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-__all__ = ["process_pool"]
+import numpy as np
+
+__all__ = ["compile_numba_caches", "process_pool"]
 
 PARENT_CHECK_SECONDS = 1.0
 """How often a worker checks that its parent is alive (a check is one ``getppid`` call)."""
@@ -47,6 +55,21 @@ def _start_worker(
         initializer(*initargs)
 
 
+def compile_numba_caches() -> None:
+    """Compile (or load from numba's cache) the numba code the metrics run, in this process.
+
+    Importing librosa compiles its ``guvectorize`` functions and, the first time after an
+    install, writes them to numba's on-disk cache; the first onset detection compiles the
+    rest. Done once here, before any worker starts, so that workers only read the cache.
+    Cheap when the cache is already written (well under a second).
+    """
+    from personalize.data.audio import N_MELS
+    from personalize.metrics import audio_onsets
+
+    speech = np.random.default_rng(0).normal(size=(200, N_MELS)).astype(np.float32)
+    audio_onsets(speech)
+
+
 def process_pool(
     workers: int,
     initializer: Callable[..., Any] | None = None,
@@ -58,10 +81,12 @@ def process_pool(
 
     ``spawn``, not ``fork``: torch's thread pools and open files do not survive a fork
     reliably, and spawn behaves the same on every platform. ``initializer(*initargs)`` runs
-    once in each worker, after its parent watch has started.
+    once in each worker, after its parent watch has started. Numba's caches are compiled here
+    first (:func:`compile_numba_caches`).
     """
     import multiprocessing as mp
 
+    compile_numba_caches()
     return ProcessPoolExecutor(
         workers,
         mp_context=mp.get_context("spawn"),

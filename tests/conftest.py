@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """With ``-n`` (pytest-xdist), compile numba's caches once, before the workers start.
+
+    Otherwise every worker imports librosa at the same moment on a fresh install, and numba's
+    cache written by several processes at once can segfault every later process (numba issue
+    10128; it did, in the first parallel CI run).
+    """
+    if config.getoption("numprocesses", default=None) and "PYTEST_XDIST_WORKER" not in os.environ:
+        from personalize.workers import compile_numba_caches
+
+        compile_numba_caches()
+
+
 SHARED_FIXTURES = REPO_ROOT / ".." / "shared" / "fixtures"
 
 
