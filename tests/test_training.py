@@ -131,12 +131,14 @@ def test_pretraining_gives_the_pinned_model_and_leaves_the_global_rng_alone(smal
     pinned = PINNED_PRETRAIN
     assert [h["d_step"] for h in result.history] == pinned["d_steps"]
     losses = [h["rec"] if "rec" in h else h["d"] for h in result.history]
-    # rel 1e-4: a full-suite run on a loaded 2-core machine gave D's loss 1.03e-5 away (not
-    # reproduced alone at 1-4 threads); a change of seeding or batch order moves them by > 1e-2.
+    # Tolerances: full-suite runs (one process on a loaded machine, and two xdist workers) gave
+    # D's loss 1.03e-5 and the |w| sum 4.0e-7 away, relative (not reproduced alone at 1-4
+    # threads: float rounding that depends on what ran before in the process). Seed 1 instead
+    # of 0 moves the |w| sum by 1.1e-3, a hundred times the tolerance.
     assert losses == pytest.approx(pinned["losses"], rel=1e-4)
     state = result.model.state_dict()
     abs_sum = sum(float(v.double().abs().sum()) for v in state.values() if v.is_floating_point())
-    assert abs_sum == pytest.approx(pinned["abs_sum"], rel=1e-7)
+    assert abs_sum == pytest.approx(pinned["abs_sum"], rel=1e-5)
     with torch.no_grad():
         gen, disc = result.model.generator, result.model.discriminator
         assert float(gen.output.weight.double().sum()) == pytest.approx(
