@@ -123,30 +123,50 @@ state dict, and the sums of the output layer's and D's score weights. Exact on t
 machine; the tolerances only absorb other CPUs' float rounding."""
 
 
-def test_pretraining_gives_the_pinned_model_and_leaves_the_global_rng_alone(small_source):
-    torch.manual_seed(1234)
-    before = torch.random.get_rng_state()
-    result = pretrain(small_source, iterations=4, batch_size=8, seed=0, device="cpu")
-    assert torch.equal(torch.random.get_rng_state(), before), "pretrain moved the global RNG"
+PINNED_SCRIPT = """
+import json, sys
+import torch
+sys.path.insert(0, "tests")
+from conftest import TINY_CORPUS
+from personalize import synthetic
+from personalize.training import pretrain
+
+source = synthetic.make_corpus(**TINY_CORPUS).source.train.subset(minutes=1, seed=0)
+torch.manual_seed(1234)
+before = torch.random.get_rng_state()
+result = pretrain(source, iterations=4, batch_size=8, seed=0, device="cpu")
+state = result.model.state_dict()
+print(json.dumps({
+    "rng_untouched": bool(torch.equal(torch.random.get_rng_state(), before)),
+    "d_steps": [h["d_step"] for h in result.history],
+    "losses": [h["rec"] if "rec" in h else h["d"] for h in result.history],
+    "abs_sum": sum(float(v.double().abs().sum()) for v in state.values() if v.is_floating_point()),
+    "output_sum": float(result.model.generator.output.weight.detach().double().sum()),
+    "score_sum": float(result.model.discriminator.score.weight.detach().double().sum()),
+}))
+"""
+
+
+def test_pretraining_gives_the_pinned_model_and_leaves_the_global_rng_alone():
+    """In a fresh interpreter, as recorded. Inside a long test process the same call drifts by
+    float rounding that depends on what ran before (full-suite runs gave D's loss 1.03e-5 and
+    the output layer's sum 1.8e-4 away, relative; Adam turns rounding in near-zero gradients
+    into whole steps), so the check runs where nothing ran before it."""
+    import json
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", PINNED_SCRIPT], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1], timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    got = json.loads(run.stdout.strip().splitlines()[-1])
     pinned = PINNED_PRETRAIN
-    assert [h["d_step"] for h in result.history] == pinned["d_steps"]
-    losses = [h["rec"] if "rec" in h else h["d"] for h in result.history]
-    # Tolerances: full-suite runs (one process on a loaded machine, and two xdist workers) gave
-    # D's loss 1.03e-5 and the |w| sum 4.0e-7 away, relative (not reproduced alone at 1-4
-    # threads: float rounding that depends on what ran before in the process). Seed 1 instead
-    # of 0 moves the |w| sum by 1.1e-3, a hundred times the tolerance.
-    assert losses == pytest.approx(pinned["losses"], rel=1e-4)
-    state = result.model.state_dict()
-    abs_sum = sum(float(v.double().abs().sum()) for v in state.values() if v.is_floating_point())
-    assert abs_sum == pytest.approx(pinned["abs_sum"], rel=1e-5)
-    with torch.no_grad():
-        gen, disc = result.model.generator, result.model.discriminator
-        assert float(gen.output.weight.double().sum()) == pytest.approx(
-            pinned["output_sum"], rel=1e-5
-        )
-        assert float(disc.score.weight.double().sum()) == pytest.approx(
-            pinned["score_sum"], rel=1e-5
-        )
+    assert got["rng_untouched"], "pretrain moved the global RNG"
+    assert got["d_steps"] == pinned["d_steps"]
+    assert got["losses"] == pytest.approx(pinned["losses"], rel=1e-5)
+    assert got["abs_sum"] == pytest.approx(pinned["abs_sum"], rel=1e-7)
+    assert got["output_sum"] == pytest.approx(pinned["output_sum"], rel=1e-5)
+    assert got["score_sum"] == pytest.approx(pinned["score_sum"], rel=1e-5)
 
 
 def test_seeded_rng_draws_as_manual_seed_and_restores_the_caller_state():
