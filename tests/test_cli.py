@@ -512,28 +512,3 @@ def test_add_speakers_in_parallel_then_move_a_pack_to_another_agent(
             a.generate(features=features, speaker="oliver"),
             b.generate(features=features, speaker=name),
         )
-
-
-# ------------------------------------------------------------------------------------- demo
-
-
-def test_demo_end_to_end_at_smoke_size(tmp_path):
-    out = tmp_path / "demo"
-    result = invoke("demo", "--out", out, "--pretrain-iterations", "10", "--iterations", "4",
-                    "--strategy", "finetune", "--no-cache")  # fmt: skip
-    assert result.exit_code == 0, result.output
-    scores = json.loads((out / "scores.json").read_text())
-    text = json.dumps(scores)
-    for name in ("oliver", "maher", "chemistry", "ytch_prof"):
-        assert name in text
-        assert {"median", "retrieval", "source"} <= set(scores["baselines"][name])
-    assert "median" in result.stdout and "retrieval" in result.stdout
-    files = {p.suffix for p in out.rglob("*") if p.is_file()}
-    assert {".gif", ".png", ".json"} <= files
-    from personalize import Agent
-
-    assert Agent.load(out / "agent").registry.names()[1:] == [
-        "oliver", "maher", "chemistry", "ytch_prof"
-    ]  # fmt: skip
-    again = invoke("demo", "--out", out, "--pretrain-iterations", "10", "--no-cache")
-    assert again.exit_code == 1 and "--overwrite" in again.stderr

@@ -1,8 +1,12 @@
-"""The demo's plan, estimate, legend, source Δ and "what next" (issue 17), at smoke size."""
+"""The demo's plan, estimate, legend, source Δ and "what next" (issue 17), at smoke size.
+
+The run without the estimate goes through the CLI, so it is also the CLI's end-to-end demo test.
+"""
 
 from __future__ import annotations
 
 import io
+import json
 import random
 import re
 import shlex
@@ -41,9 +45,20 @@ def estimated(tmp_path_factory) -> tuple[Path, dict, str]:
 
 @pytest.fixture(scope="module")
 def unestimated(tmp_path_factory) -> tuple[Path, dict, str]:
-    """The same demo without the estimate."""
+    """The same demo without the estimate, through the CLI: (its folder, scores.json, stdout).
+
+    ``--threads`` keeps this process's torch thread count, so the two runs compute alike.
+    """
     out = tmp_path_factory.mktemp("demo") / "without"
-    return (out, *run(out, estimate=False))
+    torch.manual_seed(0)
+    np.random.seed(0)
+    random.seed(0)
+    args = ["--threads", torch.get_num_threads(), "demo", "--out", out, "--no-estimate",
+            "--pretrain-iterations", SMOKE["pretrain_iterations"], "--iterations",
+            SMOKE["iterations"], "--strategy", SMOKE["strategy"], "--no-cache"]  # fmt: skip
+    done = CliRunner().invoke(app, [str(a) for a in args])
+    assert done.exit_code == 0, done.output
+    return out, json.loads((out / "scores.json").read_text()), done.stdout
 
 
 def test_the_plan_and_the_estimate_come_before_training(estimated):
@@ -85,6 +100,23 @@ def test_the_estimate_does_not_change_the_results(estimated, unestimated):
     for name, memory in agent_a.memory.items():
         for key, tensor in memory.tensors.items():
             assert np.array_equal(np.asarray(tensor), np.asarray(agent_b.memory[name].tensors[key]))
+
+
+def test_the_cli_demo_writes_the_agent_scores_and_pictures(unestimated):
+    """`personalize demo` end to end: every speaker with its baselines, the files, no overwrite."""
+    from personalize import Agent
+
+    out, scores, text = unestimated
+    for name in ("oliver", "maher", "chemistry", "ytch_prof"):
+        assert name in json.dumps(scores)
+        assert {"median", "retrieval", "source"} <= set(scores["baselines"][name])
+    assert "median" in text and "retrieval" in text
+    assert {".gif", ".png", ".json"} <= {p.suffix for p in out.rglob("*") if p.is_file()}
+    assert Agent.load(out / "agent").registry.names()[1:] == [
+        "oliver", "maher", "chemistry", "ytch_prof"
+    ]  # fmt: skip
+    again = CliRunner().invoke(app, ["demo", "--out", str(out), "--no-cache"])
+    assert again.exit_code == 1 and "--overwrite" in again.stderr
 
 
 def test_the_agent_holds_every_speakers_final_scores(estimated):
