@@ -1,0 +1,190 @@
+"""Issue 11: does sampling at inference make the generator move more? Mode and style sampling.
+
+Two ways the thesis's Mix-StAGE (ch. 4) could add variety without training anything:
+
+- **mode sampling**: the hard mixture takes the classifier H's most likely mode per frame
+  (:meth:`personalize.model.generator.Generator.mixture_weights`); here the mode is drawn from
+  H's softmax at temperature ``tau`` instead (Gumbel-max), one draw per segment of ``L``
+  frames so that the mode does not flip every frame, then smoothed as the default is;
+- **style sampling**: Gaussian noise on the speaker's style row, one draw per window, scaled to
+  the spread of the known speakers' rows (an adapter speaker's row is its adapter's).
+
+Each target speaker is learned from a saved source (the benchmark's 2-minute subset of
+``--seed``) or read from an ``--agent`` that knows them, then scored on its held-out windows as
+the benchmark scores them (:func:`personalize.evaluation.evaluate_model`), once per variant,
+beside the median and retrieval baselines of the same subset. The variants replace
+``Generator.mixture_weights`` or hook the style table for the duration of one scoring only:
+this is an experiment harness, the library has no such option (``docs/results.md`` says why).
+
+Variants: ``argmax`` (the default), ``mode:TAU:L``, ``style:SCALE``.
+
+Usage::
+
+    OMP_NUM_THREADS=1 python bench/bench_sampling.py --source runs/synthetic-2min/source \
+        [--strategy adapter] [--save-agent DIR] [--variants argmax,mode:1:16,style:1] \
+        [--json out.json]
+    OMP_NUM_THREADS=1 python bench/bench_sampling.py --agent DIR [--variants ...]
+
+The source or agent folder is copied first; it is never changed. Synthetic corpus only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from personalize import Agent, synthetic
+from personalize.baselines import baseline_scores
+from personalize.evaluation import evaluate_model
+from personalize.model.generator import Generator
+
+DEFAULT_VARIANTS = "argmax,mode:1:8,mode:1:16,mode:1:64,mode:0.5:16,style:0.5,style:1,style:2"
+
+
+def sampled_mode_weights(
+    mode_logits: torch.Tensor, tau: float, segment: int, smoothing: int, rng: torch.Generator
+) -> torch.Tensor:
+    """``(B, M, T)`` one-hot weights of modes drawn from ``softmax(logits / tau)``.
+
+    One Gumbel draw per mode and segment of ``segment`` frames (held over the segment), then
+    the same moving average over ``smoothing`` frames as the default hard mixture.
+    """
+    b, m, t = mode_logits.shape
+    segments = -(-t // segment)
+    uniform = torch.rand((b, m, segments), generator=rng).clamp_(1e-9, 1 - 1e-9)
+    gumbel = (-torch.log(-torch.log(uniform))).repeat_interleave(segment, dim=2)[:, :, :t]
+    logp = torch.log_softmax(mode_logits, dim=1)
+    choice = (logp / tau + gumbel).argmax(dim=1)
+    weights = F.one_hot(choice, m).to(mode_logits.dtype).transpose(1, 2)
+    if smoothing > 1:
+        padded = F.pad(weights, (smoothing // 2, smoothing - 1 - smoothing // 2), mode="replicate")
+        weights = F.avg_pool1d(padded, smoothing, stride=1)
+    return weights
+
+
+@contextlib.contextmanager
+def mode_sampling(tau: float, segment: int, seed: int) -> Iterator[None]:
+    """Inside the block, every hard mixture without labels samples its modes."""
+    rng = torch.Generator().manual_seed(seed)
+    original = Generator.mixture_weights
+
+    def weights(self: Generator, mode_logits: torch.Tensor, modes: torch.Tensor | None = None):
+        if modes is not None or self.config.mixture != "hard":
+            return original(self, mode_logits, modes)
+        return sampled_mode_weights(mode_logits, tau, segment, self.config.mixture_smoothing, rng)
+
+    Generator.mixture_weights = weights
+    try:
+        yield
+    finally:
+        Generator.mixture_weights = original
+
+
+def style_spread(agent: Agent) -> float:
+    """Mean over dimensions of the std of the known speakers' style rows."""
+    table = agent.model.generator.style.weight.detach()
+    rows = []
+    for name in agent.registry.names():
+        adapter = getattr(agent.generator_for(name), "adapter", None)
+        rows.append(adapter.style.detach() if adapter is not None else table[agent._row(name)])
+    return float(torch.stack(rows).std(dim=0).mean())
+
+
+@contextlib.contextmanager
+def style_sampling(agent: Agent, scale: float, seed: int) -> Iterator[None]:
+    """Inside the block, the style row gets noise of std ``scale`` × :func:`style_spread`."""
+    rng = torch.Generator().manual_seed(seed)
+    std = scale * style_spread(agent)
+
+    def hook(module, inputs, output):
+        return output + std * torch.randn(output.shape, generator=rng)
+
+    handle = agent.model.generator.style.register_forward_hook(hook)
+    try:
+        yield
+    finally:
+        handle.remove()
+
+
+def variant_context(agent: Agent, variant: str, seed: int):
+    """The context manager of one variant name (see the module docstring)."""
+    kind, *values = variant.split(":")
+    if kind == "argmax":
+        return contextlib.nullcontext()
+    if kind == "mode":
+        return mode_sampling(float(values[0]), int(values[1]), seed)
+    if kind == "style":
+        return style_sampling(agent, float(values[0]), seed)
+    raise SystemExit(f"unknown variant {variant!r}: argmax, mode:TAU:L or style:SCALE")
+
+
+def score(agent: Agent, target) -> dict[str, float]:
+    """The benchmark's scores of one target on its held-out windows."""
+    row, generator = agent._row(target.name), agent.generator_for(target.name)
+    return evaluate_model(agent.model, agent.stats, target.test, row, generator)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--source", type=Path, help="a saved source agent: learn the targets")
+    where.add_argument("--agent", type=Path, help="a saved agent that knows the targets")
+    parser.add_argument("--strategy", default="adapter")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--variants", default=DEFAULT_VARIANTS)
+    parser.add_argument("--save-agent", type=Path, help="keep the learned agent here")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+
+    corpus = synthetic.make_corpus(seed=0)
+    targets = corpus.targets
+    subsets = {t.name: t.train.subset(minutes=2, seed=args.seed) for t in targets}
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = Path(tmp) / "agent"
+        shutil.copytree(args.agent or args.source, copy, ignore=shutil.ignore_patterns(".lock"))
+        agent = Agent.load(copy)
+        if args.source:
+            for target in targets:
+                torch.manual_seed(args.seed)
+                agent.learn_speaker(target.name, subsets[target.name], args.strategy, holdout=0,
+                                    seed=args.seed)  # fmt: skip
+            if args.save_agent:
+                shutil.copytree(copy, args.save_agent, ignore=shutil.ignore_patterns(".lock"))
+        agent.model.eval()
+        results: dict[str, dict] = {"baselines": {}}
+        for target in targets:
+            base = baseline_scores(subsets[target.name], target.test, agent.stats)
+            results["baselines"][target.name] = {k: base[k] for k in ("median", "retrieval")}
+        for variant in args.variants.split(","):
+            with variant_context(agent, variant, args.seed), torch.no_grad():
+                results[variant] = {t.name: score(agent, t) for t in targets}
+
+    names = [t.name for t in targets]
+    print(f"{args.strategy}, seed {args.seed}; per speaker {' / '.join(names)}")
+
+    def cells(scores: dict, key: str, digits: int) -> str:
+        return " / ".join(f"{scores[n][key]:.{digits}f}" for n in names)
+
+    for variant in args.variants.split(","):
+        s = results[variant]
+        print(f"  {variant:12s} PCK {cells(s, 'pck', 3)} | diversity {cells(s, 'diversity', 2)}"
+              f" | grounding {cells(s, 'grounding_pck', 3)} | FID {cells(s, 'fid', 1)}"
+              f" | W1 accel {cells(s, 'w1_accel', 0)}")  # fmt: skip
+    for name in ("median", "retrieval"):
+        s = {n: results["baselines"][n][name] for n in names}
+        print(f"  *{name}*{' ' * (10 - len(name))} PCK {cells(s, 'pck', 3)} | diversity "
+              f"{cells(s, 'diversity', 2)}")  # fmt: skip
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

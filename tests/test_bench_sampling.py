@@ -1,0 +1,51 @@
+"""The mode sampling of bench/bench_sampling.py (issue 11's inference-time experiment)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def sampling():
+    sys.path.insert(0, str(ROOT / "bench"))
+    import bench_sampling
+
+    return bench_sampling
+
+
+def test_a_cold_draw_is_the_argmax_and_each_segment_holds_one_mode(sampling):
+    logits = torch.randn(3, 8, 64, generator=torch.Generator().manual_seed(0))
+    rng = torch.Generator().manual_seed(1)
+    cold = sampling.sampled_mode_weights(logits * 1e4, 1.0, 16, 1, rng)
+    assert torch.equal(cold.argmax(dim=1), logits.argmax(dim=1))  # softmax → one-hot of argmax
+    hot = sampling.sampled_mode_weights(torch.zeros(3, 8, 64), 1.0, 16, 1, rng)
+    chosen = hot.argmax(dim=1).view(3, 4, 16)
+    assert torch.equal(chosen, chosen[:, :, :1].expand_as(chosen))  # one draw per segment
+    assert len(torch.unique(chosen[:, :, 0])) > 1  # uniform logits: different modes drawn
+    smooth = sampling.sampled_mode_weights(torch.zeros(3, 8, 64), 1.0, 16, 5, rng)
+    assert torch.allclose(smooth.sum(dim=1), torch.ones(3, 64))
+
+
+def test_sampling_follows_the_softmax(sampling):
+    logits = torch.log(torch.tensor([0.7, 0.2, 0.1]))[None, :, None].expand(1, 3, 20000)
+    rng = torch.Generator().manual_seed(0)
+    drawn = sampling.sampled_mode_weights(logits, 1.0, 1, 1, rng).argmax(dim=1)
+    share = torch.bincount(drawn.flatten(), minlength=3) / drawn.numel()
+    assert torch.allclose(share, torch.tensor([0.7, 0.2, 0.1]), atol=0.01)
+    colder = sampling.sampled_mode_weights(logits, 0.5, 1, 1, rng).argmax(dim=1)
+    assert (colder == 0).float().mean() > 0.85  # tau 0.5 squares the odds: 0.49 / 0.54 ≈ 0.91
+
+
+def test_the_mixture_is_restored_after_the_block(sampling):
+    from personalize.model.generator import Generator
+
+    original = Generator.mixture_weights
+    with sampling.mode_sampling(1.0, 16, 0):
+        assert Generator.mixture_weights is not original
+    assert Generator.mixture_weights is original
