@@ -12,7 +12,7 @@ Two ways the thesis's Mix-StAGE (ch. 4) could add variety without training anyth
 Each target speaker is learned from a saved source (the benchmark's 2-minute subset of
 ``--seed``) or read from an ``--agent`` that knows them, then scored on its held-out windows as
 the benchmark scores them (:func:`personalize.evaluation.evaluate_model`), once per variant,
-beside the median and retrieval baselines of the same subset. The variants replace
+beside the median, retrieval and unadapted-source baselines of the same subset. The variants replace
 ``Generator.mixture_weights`` or hook the style table for the duration of one scoring only:
 this is an experiment harness, the library has no such option (``docs/results.md`` says why).
 
@@ -46,6 +46,7 @@ from personalize.baselines import baseline_scores
 from personalize.evaluation import evaluate_model
 from personalize.model.generator import Generator
 
+BASELINES = ("median", "retrieval", "source")
 DEFAULT_VARIANTS = "argmax,mode:1:8,mode:1:16,mode:1:64,mode:0.5:16,style:0.5,style:1,style:2"
 
 
@@ -114,16 +115,31 @@ def style_sampling(agent: Agent, scale: float, seed: int) -> Iterator[None]:
         handle.remove()
 
 
+def parse_variant(variant: str) -> tuple[str, tuple[float, ...]]:
+    """``(kind, values)`` of one variant name, checked before anything is learned.
+
+    Raises:
+        SystemExit: naming the variant and the accepted forms.
+    """
+    kind, *values = variant.split(":")
+    counts = {"argmax": 0, "mode": 2, "style": 1}
+    try:
+        numbers = tuple(float(v) for v in values)
+    except ValueError:
+        numbers = None
+    if kind not in counts or numbers is None or len(numbers) != counts[kind]:
+        raise SystemExit(f"unknown variant {variant!r}: argmax, mode:TAU:L or style:SCALE")
+    return kind, numbers
+
+
 def variant_context(agent: Agent, variant: str, seed: int):
     """The context manager of one variant name (see the module docstring)."""
-    kind, *values = variant.split(":")
-    if kind == "argmax":
-        return contextlib.nullcontext()
+    kind, values = parse_variant(variant)
     if kind == "mode":
-        return mode_sampling(float(values[0]), int(values[1]), seed)
+        return mode_sampling(values[0], int(values[1]), seed)
     if kind == "style":
-        return style_sampling(agent, float(values[0]), seed)
-    raise SystemExit(f"unknown variant {variant!r}: argmax, mode:TAU:L or style:SCALE")
+        return style_sampling(agent, values[0], seed)
+    return contextlib.nullcontext()
 
 
 def score(agent: Agent, target) -> dict[str, float]:
@@ -143,6 +159,9 @@ def main() -> None:
     parser.add_argument("--save-agent", type=Path, help="keep the learned agent here")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
+    variants = args.variants.split(",")
+    for variant in variants:
+        parse_variant(variant)  # a typo fails now, not after minutes of learning
 
     corpus = synthetic.make_corpus(seed=0)
     targets = corpus.targets
@@ -161,24 +180,25 @@ def main() -> None:
         agent.model.eval()
         results: dict[str, dict] = {"baselines": {}}
         for target in targets:
-            base = baseline_scores(subsets[target.name], target.test, agent.stats)
-            results["baselines"][target.name] = {k: base[k] for k in ("median", "retrieval")}
-        for variant in args.variants.split(","):
+            base = baseline_scores(subsets[target.name], target.test, agent.stats, source=agent)
+            results["baselines"][target.name] = {k: base[k] for k in BASELINES}
+        for variant in variants:
             with variant_context(agent, variant, args.seed), torch.no_grad():
                 results[variant] = {t.name: score(agent, t) for t in targets}
 
     names = [t.name for t in targets]
-    print(f"{args.strategy}, seed {args.seed}; per speaker {' / '.join(names)}")
+    learned = args.strategy if args.source else f"agent {args.agent}"
+    print(f"{learned}, seed {args.seed}; per speaker {' / '.join(names)}")
 
     def cells(scores: dict, key: str, digits: int) -> str:
         return " / ".join(f"{scores[n][key]:.{digits}f}" for n in names)
 
-    for variant in args.variants.split(","):
+    for variant in variants:
         s = results[variant]
         print(f"  {variant:12s} PCK {cells(s, 'pck', 3)} | diversity {cells(s, 'diversity', 2)}"
               f" | grounding {cells(s, 'grounding_pck', 3)} | FID {cells(s, 'fid', 1)}"
               f" | W1 accel {cells(s, 'w1_accel', 0)}")  # fmt: skip
-    for name in ("median", "retrieval"):
+    for name in BASELINES:
         s = {n: results["baselines"][n][name] for n in names}
         print(f"  *{name}*{' ' * (10 - len(name))} PCK {cells(s, 'pck', 3)} | diversity "
               f"{cells(s, 'diversity', 2)}")  # fmt: skip

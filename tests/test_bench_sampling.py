@@ -49,3 +49,11 @@ def test_the_mixture_is_restored_after_the_block(sampling):
     with sampling.mode_sampling(1.0, 16, 0):
         assert Generator.mixture_weights is not original
     assert Generator.mixture_weights is original
+
+
+def test_a_malformed_variant_is_refused_before_anything_runs(sampling):
+    assert sampling.parse_variant("mode:0.5:16") == ("mode", (0.5, 16.0))
+    assert sampling.parse_variant("argmax") == ("argmax", ())
+    for bad in ("modes:1:16", "mode:1", "style:x", "argmax:1"):
+        with pytest.raises(SystemExit, match="unknown variant"):
+            sampling.parse_variant(bad)
