@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
+import numpy as np
 import torch
 from pydantic import Field, ValidationError
 
@@ -75,6 +76,14 @@ class StrategyConfig(Settings):
     """What mixes the sub-generators in training (``LoopConfig.mixture``): the target's
     k-means labels, as Mix-StAGE trains, or the classifier's predictions (the behaviour
     before issue 11, which averages the modes into a collapsed mean pose)."""
+    pose_modes: Literal["source", "speaker"] = "source"
+    """Which k-means table labels the new speaker's frames for the mixture: the model's own
+    (fitted to the source speakers in pretraining, the published recipe) or ``"speaker"``, a
+    table of ``num_modes`` centers fitted to the new speaker's training frames alone, so that
+    every sub-generator serves one of this speaker's own gesture clusters (issue 11, item 4).
+    The speaker's table labels only the new speaker's windows while it is learned; it is not
+    kept, so later replay of that speaker labels with the model's table. Off by default:
+    measured in ``bench/bench_collapse.py`` (docs/results.md)."""
     importance_sampling: bool = False
     """Draw the new speaker's windows by AISLe's adversarial importance weights (thesis
     ch. 3.3.1, :mod:`personalize.importance`) instead of uniformly. Off by default: measured
@@ -136,6 +145,9 @@ class LearningContext:
     progress: bool | str = False
     plugins: list[LoopPlugin] = field(default_factory=list)
     adapters: dict[str, Any] = field(default_factory=dict)
+    speaker_modes: np.ndarray | None = None
+    """``(M, F)`` k-means centers that label the new speaker's windows in :meth:`new_bank`
+    (``StrategyConfig.pose_modes="speaker"``); None labels them with the model's table."""
 
     def new_bank(self) -> WindowBank:
         """The new speaker's training windows, z-normalized and mode-labelled (also kept as
@@ -144,7 +156,9 @@ class LearningContext:
             self.experience.windows(),
             self.stats,
             self.row,
-            self.model.mode_centers.cpu().numpy(),
+            self.model.mode_centers.cpu().numpy()
+            if self.speaker_modes is None
+            else self.speaker_modes,
             device=self.device,
         )
         return self.current_bank

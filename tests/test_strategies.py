@@ -221,3 +221,46 @@ def test_learned_speaker_pck_up(name, tiny_agent, tiny_corpus, source_pck):
     tiny_agent.learn_speaker(target.name, target.train, strategy=name, holdout=0, **settings)
     after = tiny_agent.evaluate(target.test, speaker=target.name)["pck"]
     assert after > source_pck, f"{name}: PCK {after:.4f} <= source {source_pck:.4f}"
+
+
+@pytest.mark.filterwarnings("ignore::personalize.errors.ForgettingWarning")
+def test_speaker_pose_modes_label_the_new_speaker_with_its_own_table(
+    tiny_agent, tiny_corpus, monkeypatch
+):
+    from personalize.strategies import base
+
+    from personalize.model import fit_modes
+    from personalize.model.modes import assign_modes
+
+    target = tiny_corpus.targets[0]
+    built = []
+    new_bank = base.LearningContext.new_bank
+
+    def observed(ctx):  # our own method, observed
+        bank = new_bank(ctx)
+        built.append((ctx.speaker_modes, bank.modes.cpu().numpy()))
+        return bank
+
+    monkeypatch.setattr(base.LearningContext, "new_bank", observed)
+    source_centers = tiny_agent.model.mode_centers.cpu().numpy().copy()
+    for pose_modes in ("source", "speaker"):
+        tiny_agent.learn_speaker(
+            f"{target.name}-{pose_modes}", target.train, strategy="finetune", holdout=0,
+            iterations=2, batch_size=4, seed=3, pose_modes=pose_modes,
+        )  # fmt: skip
+    z = tiny_agent.stats.encode(target.train.windows().poses)
+    (source_table, source_labels), (speaker_table, speaker_labels) = built
+    assert source_table is None
+    np.testing.assert_array_equal(source_labels, assign_modes(z, source_centers))
+    expected = fit_modes(z, tiny_agent.model.config.num_modes, seed=3)
+    np.testing.assert_allclose(speaker_table, expected)
+    np.testing.assert_array_equal(speaker_labels, assign_modes(z, expected))
+    # The speaker's own table spreads its frames over more modes than the source's does.
+    assert len(np.unique(speaker_labels)) > len(np.unique(source_labels))
+    # The table only labels the windows: the model's own table is left as it was.
+    np.testing.assert_array_equal(tiny_agent.model.mode_centers.cpu().numpy(), source_centers)
+
+
+def test_pose_modes_setting_is_checked():
+    with pytest.raises(ConfigError, match="pose_modes"):
+        strategies.make_strategy("finetune", pose_modes="cluster")
