@@ -71,6 +71,14 @@ class AdapterConfig(StrategyConfig):
     candidate; only adapters of the same layout qualify) instead of from zero. Off by default:
     with it, what a speaker learns depends on the speakers learned before, so learning several
     in parallel no longer gives the sequential result. Measured in ``docs/strategies.md``."""
+    pose_modes: Literal["source", "speaker"] = "speaker"
+    """``"speaker"`` since issue 11 (the model's table before): the speaker's frames are
+    labelled with k-means modes of its own training minutes, so each sub-generator's delta
+    learns one of this speaker's gesture clusters instead of a few source modes averaging
+    all of them. Over the default benchmark's 3 seeds: mean final PCK 0.549 against 0.537,
+    diversity ratio 0.80 against 0.70, grounding gap 0.076 against 0.061 (docs/results.md,
+    "Per-speaker pose modes"). An adapter is private to its speaker, so the table, used only to
+    label while the speaker is learned, never meets another speaker's frames."""
     schedule: Literal["constant", "cosine"] = "constant"
     """Learning rate over the run: constant, or cosine decay from ``lr`` to 0 (the adapter's
     generator steps only; the throw-away critics keep ``lr``)."""
