@@ -47,8 +47,9 @@ HEAD = [*DECODER, "output", "cluster"]
 AFTER_ENCODER = ["fuse", "unet", *HEAD]
 """Every block after the audio encoder (the encoder's features can still be cached)."""
 
-OLD_DEFAULT = {"blocks": HEAD, "shifts": [], "rank": 4, "lr": 3e-3}
-"""The adapter's settings before issue 16 (every variant starts from them)."""
+OLD_DEFAULT = {"blocks": HEAD, "shifts": [], "rank": 4, "lr": 3e-3, "pose_modes": "source"}
+"""The adapter's settings before issue 16 (every variant starts from them; the source's pose
+modes, which every adapter used until issue 11's tenth session)."""
 ENCODER_TOO = ["encoder", *AFTER_ENCODER]
 """Shift deltas on the audio encoder as well (its features can no longer be cached)."""
 NEW_DEFAULT = {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2}
@@ -83,10 +84,13 @@ _VARIANTS: dict[str, dict] = {
     "lr6-600": {**NEW_DEFAULT, "lr": 6e-3, "iterations": 600},
     "lr6-avg0.98": {**NEW_DEFAULT, "lr": 6e-3, "weight_average": 0.98},
     "lr6-600-avg0.99": {**NEW_DEFAULT, "lr": 6e-3, "iterations": 600, "weight_average": 0.99},
+    # issue 11, tenth session: the speaker's own pose modes (the default since)
+    "lr6-speaker-modes": {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "speaker"},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
-defaults (``lora-all-r2-lr6`` is the default since issue 16's second round)."""
+defaults (``lora-all-r2-lr6`` was the default from issue 16's second round,
+``lr6-speaker-modes`` is since issue 11's tenth session)."""
 
 METRICS = ("pck", "fid", "bc", "diversity", "grounding_pck")
 PF = ("pck", "fid")
