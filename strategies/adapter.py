@@ -71,7 +71,7 @@ class AdapterConfig(StrategyConfig):
     candidate; only adapters of the same layout qualify) instead of from zero. Off by default:
     with it, what a speaker learns depends on the speakers learned before, so learning several
     in parallel no longer gives the sequential result. Measured in ``docs/strategies.md``."""
-    pose_modes: Literal["source", "speaker"] = "speaker"
+    pose_modes: Literal["source", "speaker", "aligned"] = "speaker"
     """``"speaker"`` since issue 11 (the model's table before): the speaker's frames are
     labelled with k-means modes of its own training minutes, so each sub-generator's delta
     learns one of this speaker's gesture clusters instead of a few source modes averaging

@@ -76,14 +76,17 @@ class StrategyConfig(Settings):
     """What mixes the sub-generators in training (``LoopConfig.mixture``): the target's
     k-means labels, as Mix-StAGE trains, or the classifier's predictions (the behaviour
     before issue 11, which averages the modes into a collapsed mean pose)."""
-    pose_modes: Literal["source", "speaker"] = "source"
+    pose_modes: Literal["source", "speaker", "aligned"] = "source"
     """Which k-means table labels the new speaker's frames for the mixture: the model's own
     (fitted to the source speakers in pretraining, the published recipe) or ``"speaker"``, a
     table of ``num_modes`` centers fitted to the new speaker's training frames alone, so that
     every sub-generator serves one of this speaker's own gesture clusters (issue 11, item 4).
     The speaker's table labels only the new speaker's windows while it is learned; it is not
-    kept, so later replay of that speaker labels with the model's table. Off by default:
-    measured in ``bench/bench_collapse.py`` (docs/results.md)."""
+    kept, so later replay of that speaker labels with the model's table. ``"aligned"`` is the
+    speaker's table with its rows matched one to one to the model's modes (least total
+    distance, :func:`personalize.model.modes.align_modes`), so that sub-generator m learns the
+    speaker's cluster nearest to what it already makes. The default keeps the source's table:
+    measured in ``bench/bench_collapse.py`` and the benchmark (docs/results.md)."""
     importance_sampling: bool = False
     """Draw the new speaker's windows by AISLe's adversarial importance weights (thesis
     ch. 3.3.1, :mod:`personalize.importance`) instead of uniformly. Off by default: measured

@@ -16,6 +16,7 @@ from personalize.model import (
     PRESETS,
     GestureModel,
     ModelConfig,
+    align_modes,
     assign_modes,
     default_device,
     fit_modes,
@@ -266,6 +267,21 @@ def test_kmeans_modes_recover_planted_clusters():
         assert mapping[int(planted)] == int(window[0])
     assert len(set(mapping.values())) == 4
     np.testing.assert_array_equal(fit_modes(z, 4, seed=0), fitted)  # deterministic
+
+
+def test_align_modes_matches_each_row_to_its_nearest_reference_one_to_one():
+    reference = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]], np.float32)
+    # Row 0 is nearest to reference 1, row 1 to reference 2, row 2 to reference 0.
+    table = np.array([[9.0, 1.0], [1.0, 9.0], [0.5, 0.5]], np.float32)
+    aligned = align_modes(table, reference)
+    np.testing.assert_array_equal(aligned, table[[2, 0, 1]])
+    assert aligned.dtype == np.float32
+    # One to one even where greedy nearest would pick a row twice: both rows are nearest to
+    # reference 0; the least total distance gives the farther one to reference 1.
+    crowded = np.array([[1.0, 0.0], [2.0, 0.0], [0.0, 30.0]], np.float32)
+    np.testing.assert_array_equal(align_modes(crowded, reference), crowded[[0, 1, 2]])
+    with pytest.raises(ValueError, match="cannot align"):
+        align_modes(table[:2], reference)
 
 
 # -- save / load --------------------------------------------------------------------------

@@ -229,7 +229,7 @@ def test_speaker_pose_modes_label_the_new_speaker_with_its_own_table(
 ):
     from personalize.strategies import base
 
-    from personalize.model import fit_modes
+    from personalize.model import align_modes, fit_modes
     from personalize.model.modes import assign_modes
 
     target = tiny_corpus.targets[0]
@@ -243,13 +243,15 @@ def test_speaker_pose_modes_label_the_new_speaker_with_its_own_table(
 
     monkeypatch.setattr(base.LearningContext, "new_bank", observed)
     source_centers = tiny_agent.model.mode_centers.cpu().numpy().copy()
-    for pose_modes in ("source", "speaker"):
+    for pose_modes in ("source", "speaker", "aligned"):
         tiny_agent.learn_speaker(
             f"{target.name}-{pose_modes}", target.train, strategy="finetune", holdout=0,
             iterations=2, batch_size=4, seed=3, pose_modes=pose_modes,
         )  # fmt: skip
     z = tiny_agent.stats.encode(target.train.windows().poses)
-    (source_table, source_labels), (speaker_table, speaker_labels) = built
+    (source_table, source_labels), (speaker_table, speaker_labels), (aligned, aligned_labels) = (
+        built
+    )
     assert source_table is None
     np.testing.assert_array_equal(source_labels, assign_modes(z, source_centers))
     expected = fit_modes(z, tiny_agent.model.config.num_modes, seed=3)
@@ -257,6 +259,10 @@ def test_speaker_pose_modes_label_the_new_speaker_with_its_own_table(
     np.testing.assert_array_equal(speaker_labels, assign_modes(z, expected))
     # The speaker's own table spreads its frames over more modes than the source's does.
     assert len(np.unique(speaker_labels)) > len(np.unique(source_labels))
+    # "aligned" is the same table, rows matched to the model's modes, and labels by it.
+    np.testing.assert_allclose(aligned, align_modes(expected, source_centers))
+    assert sorted(map(tuple, aligned.tolist())) == sorted(map(tuple, expected.tolist()))
+    np.testing.assert_array_equal(aligned_labels, assign_modes(z, aligned))
     # The table only labels the windows: the model's own table is left as it was.
     np.testing.assert_array_equal(tiny_agent.model.mode_centers.cpu().numpy(), source_centers)
 

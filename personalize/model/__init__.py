@@ -4,7 +4,7 @@ from personalize.model.config import PRESETS, ModelConfig, preset_config
 from personalize.model.critics import Discriminator, StyleEncoder, velocities
 from personalize.model.generator import Context, Generator
 from personalize.model.gesture_model import GestureModel, default_device
-from personalize.model.modes import assign_modes, fit_modes, mode_features
+from personalize.model.modes import align_modes, assign_modes, fit_modes, mode_features
 
 __all__ = [
     "PRESETS",
@@ -14,6 +14,7 @@ __all__ = [
     "Generator",
     "ModelConfig",
     "StyleEncoder",
+    "align_modes",
     "assign_modes",
     "default_device",
     "fit_modes",

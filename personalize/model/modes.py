@@ -33,6 +33,27 @@ def fit_modes(z: np.ndarray, num_modes: int, seed: int = 0, max_frames: int = 50
     return km.cluster_centers_.astype(np.float32)
 
 
+def align_modes(centers: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Reorder the rows of ``centers`` so that row m is the centre matched to ``reference[m]``.
+
+    A k-means table's row order is arbitrary. Matching a new speaker's table to the model's
+    (one to one, least total Euclidean distance: the assignment problem, solved by scipy) gives
+    sub-generator m the speaker's cluster nearest to the pose mode it already produces.
+
+    Returns:
+        ``centers`` with its rows permuted, same shape and dtype.
+    """
+    from scipy.optimize import linear_sum_assignment
+    from scipy.spatial.distance import cdist
+
+    if centers.shape != reference.shape:
+        raise ValueError(
+            f"cannot align a table of shape {centers.shape} to one of shape {reference.shape}"
+        )
+    ref_rows, center_rows = linear_sum_assignment(cdist(reference, centers))
+    return centers[center_rows[np.argsort(ref_rows)]]
+
+
 def assign_modes(z: np.ndarray, centers: np.ndarray) -> np.ndarray:
     """Nearest-center mode label of every frame of ``(N, T, D)`` windows → ``(N, T)`` int64."""
     from personalize.metrics import assign_modes as nearest_center
