@@ -86,6 +86,7 @@ _VARIANTS: dict[str, dict] = {
     "lr6-600-avg0.99": {**NEW_DEFAULT, "lr": 6e-3, "iterations": 600, "weight_average": 0.99},
     # issue 11, tenth session: the speaker's own pose modes (the default since)
     "lr6-speaker-modes": {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "speaker"},
+    "lr6-aligned-modes": {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "aligned"},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
