@@ -43,7 +43,7 @@ from personalize.errors import (
 )
 from personalize.evaluation import evaluate_model
 from personalize.inference import generate_sequence
-from personalize.model import GestureModel, align_modes, fit_modes
+from personalize.model import GestureModel
 from personalize.model.adapters import AdaptedGenerator
 from personalize.packs import SpeakerCard, SpeakerPacksMixin, read_pack
 from personalize.registry import Registry, SpeakerRecord, validate_speaker_name
@@ -488,16 +488,9 @@ class Agent(SpeakerPacksMixin):
             progress=progress if progress is not True else f"learning {name} ({strategy})",
             plugins=list(plugins),
             adapters={k: v for k, v in self.adapters.items() if k != name},
+            pose_modes=plugin.config.pose_modes,
+            seed=plugin.config.seed,
         )
-        if plugin.config.pose_modes in ("speaker", "aligned"):
-            ctx.speaker_modes = fit_modes(
-                self.stats.encode(train.windows().poses),
-                work.config.num_modes,
-                seed=plugin.config.seed,
-            )
-            if plugin.config.pose_modes == "aligned":
-                reference = work.mode_centers.cpu().numpy()
-                ctx.speaker_modes = align_modes(ctx.speaker_modes, reference)
         not_rehearsed = self._not_rehearsed(plugin, ctx)
         if not_rehearsed:
             warnings.warn(

@@ -75,7 +75,7 @@ class AdapterConfig(StrategyConfig):
     """``"speaker"`` since issue 11 (the model's table before): the speaker's frames are
     labelled with k-means modes of its own training minutes, so each sub-generator's delta
     learns one of this speaker's gesture clusters instead of a few source modes averaging
-    all of them. Over the default benchmark's 3 seeds: mean final PCK 0.549 against 0.537,
+    all of them. Over the default benchmark's 3 seeds: mean final PCK 0.548 against 0.537,
     diversity ratio 0.80 against 0.70, grounding gap 0.076 against 0.061 (docs/results.md,
     "Per-speaker pose modes"). An adapter is private to its speaker, so the table, used only to
     label while the speaker is learned, never meets another speaker's frames."""

@@ -19,7 +19,7 @@ from personalize.data.experience import Experience
 from personalize.data.poses import PoseStats
 from personalize.importance import AdversarialImportanceSampling
 from personalize.memory import Keeps, SpeakerMemory
-from personalize.model import GestureModel
+from personalize.model import GestureModel, align_modes, fit_modes
 from personalize.training import (
     MAX_ITERATIONS,
     BatchSize,
@@ -148,22 +148,25 @@ class LearningContext:
     progress: bool | str = False
     plugins: list[LoopPlugin] = field(default_factory=list)
     adapters: dict[str, Any] = field(default_factory=dict)
+    pose_modes: Literal["source", "speaker", "aligned"] = "source"
+    """Which table labels the new speaker's windows in :meth:`new_bank`
+    (``StrategyConfig.pose_modes``)."""
+    seed: int = 0
+    """The strategy's seed (the k-means seed of a speaker's own table)."""
     speaker_modes: np.ndarray | None = None
-    """``(M, F)`` k-means centers that label the new speaker's windows in :meth:`new_bank`
-    (``StrategyConfig.pose_modes="speaker"``); None labels them with the model's table."""
+    """``(M, F)`` the speaker's own table once :meth:`new_bank` has fitted it (``pose_modes``
+    ``"speaker"`` or ``"aligned"``); None while the model's table labels the windows."""
 
     def new_bank(self) -> WindowBank:
         """The new speaker's training windows, z-normalized and mode-labelled (also kept as
         :attr:`current_bank`, the bank importance sampling re-weights)."""
-        self.current_bank = WindowBank(
-            self.experience.windows(),
-            self.stats,
-            self.row,
-            self.model.mode_centers.cpu().numpy()
-            if self.speaker_modes is None
-            else self.speaker_modes,
-            device=self.device,
-        )
+        windows = self.experience.windows()
+        centers = self.model.mode_centers.cpu().numpy()
+        if self.pose_modes != "source":
+            own = fit_modes(self.stats.encode(windows.poses), len(centers), seed=self.seed)
+            self.speaker_modes = align_modes(own, centers) if self.pose_modes == "aligned" else own
+            centers = self.speaker_modes
+        self.current_bank = WindowBank(windows, self.stats, self.row, centers, device=self.device)
         return self.current_bank
 
     def kept(self, tensor: str, kind: Keeps | None = None) -> list[SpeakerMemory]:
