@@ -266,3 +266,17 @@ def test_the_source_folder_records_its_key_and_refuses_another(small_run, tmp_pa
     (tmp_path / "source" / KEY_FILE).unlink()  # a run made before the key was recorded
     agent = _source_agent(config, load_benchmark_data(config), tmp_path, progress=False)
     assert agent.history == _source_agent(config, None, out, progress=False).history
+
+
+def test_cells_start_seed_by_seed_and_longest_first():
+    from personalize.benchmark.protocol import CELL_SECONDS, cell_order
+
+    order = cell_order(["adapter", "finetune", "mergan-ra", "my-plugin"], [0, 1])
+    # a strategy without a measurement counts as the longest; then mergan-ra, finetune, adapter
+    expected = ["my-plugin", "mergan-ra", "finetune", "adapter"]
+    assert order == [(s, 0) for s in expected] + [(s, 1) for s in expected]
+    assert CELL_SECONDS["mergan-ra"] > CELL_SECONDS["finetune"] > CELL_SECONDS["adapter"]
+    # every built-in strategy of the default run has a measurement
+    assert set(BenchmarkConfig().strategies) <= set(CELL_SECONDS)
+    # equal costs (here: none measured) keep the configured order
+    assert cell_order(["b", "a"], [3]) == [("b", 3), ("a", 3)]

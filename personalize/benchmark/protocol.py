@@ -63,6 +63,29 @@ DEFAULT_STRATEGIES = (
 """The eight SPEC 5 strategies and the per-speaker adapters of issue 7."""
 
 
+CELL_SECONDS: dict[str, float] = {
+    "mergan-ra": 711, "joint": 450, "finetune": 419, "mergan-jtr": 395, "replay": 388,
+    "diffgan": 338, "minegan": 300, "cdiffgan": 234, "adapter": 85,
+}  # fmt: skip
+"""Measured seconds of one default cell of four 2-minute speakers (one thread, another cell
+beside it; docs/performance.md, tenth session). Only the order in which cells start uses it
+(:func:`cell_order`): what a cell computes does not depend on it."""
+
+
+def cell_order(strategies: list[str], seeds: list[int]) -> list[tuple[str, int]]:
+    """The order in which a run starts its (strategy, seed) cells.
+
+    Seed-major, so that an interrupted run has whole seeds of every strategy to report. Inside
+    a seed, the longest cells start first (:data:`CELL_SECONDS`; a strategy without a
+    measurement, e.g. a plugin, counts as the longest): with several workers, the last cells
+    to start are then the short ones, and no worker waits long for the last one to finish
+    (longest-processing-time-first scheduling). Ties keep the configured order.
+    """
+    longest = max(CELL_SECONDS.values()) + 1.0
+    by_cost = sorted(strategies, key=lambda s: -CELL_SECONDS.get(s, longest))
+    return [(strategy, seed) for seed in seeds for strategy in by_cost]
+
+
 class BenchmarkConfig(BaseModel):
     """What a benchmark run does."""
 
@@ -502,8 +525,7 @@ def run_benchmark(
     start = time.perf_counter()
     _source_agent(config, data, out, progress)
     baselines = [_baselines(config, data, out, seed) for seed in config.seeds]
-    # Seed-major, so that an interrupted run has whole seeds of every strategy to report.
-    keys = [(strategy, seed) for seed in config.seeds for strategy in config.strategies]
+    keys = cell_order(config.strategies, config.seeds)
     if workers > 1:
         by_cell = _run_cells_in_parallel(config, keys, out, workers, progress)
     else:
