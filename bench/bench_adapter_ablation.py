@@ -87,6 +87,15 @@ _VARIANTS: dict[str, dict] = {
     # issue 11, tenth session: the speaker's own pose modes (the default since)
     "lr6-speaker-modes": {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "speaker"},
     "lr6-aligned-modes": {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "aligned"},
+    # eleventh session: the two motion levers tried with the source's modes, again on the
+    # speaker's modes (the default since the tenth)
+    "lr6-speaker-adv0.3": {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "speaker", "adv_weight": 0.3},
+    "lr6-speaker-aisle": {
+        **NEW_DEFAULT,
+        "lr": 6e-3,
+        "pose_modes": "speaker",
+        "importance_sampling": True,
+    },
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
