@@ -8,6 +8,7 @@ templates::
     └── for each iteration
         ├── before_iteration
         ├── batch = batch_fn(loop)                 # strategies decide what a batch holds
+        ├── batch = plugin.transform_batch(batch)  # e.g. audio masking (personalize.augment)
         ├── with probability d_prob: d_step(batch)
         │   ├── before_d_step
         │   ├── noise = plugin.transform_noise(draw_noise())   # e.g. MineGAN's miner
@@ -235,7 +236,7 @@ HOOKS = (
 )
 """The loop-position hooks, each called with the loop (see the module docstring)."""
 
-PLUGIN_METHODS = (*HOOKS, "g_losses", "transform_noise", "on_exception")
+PLUGIN_METHODS = (*HOOKS, "g_losses", "transform_noise", "transform_batch", "on_exception")
 """Every method of :class:`LoopPlugin` the loop calls."""
 
 
@@ -271,6 +272,10 @@ class LoopPlugin:
     when the class is defined, and :class:`GanLoop` checks its plugins again (instance
     attributes included) when it is built.
     """
+
+    needs_raw_audio: bool = False
+    """Whether the plugin reads the batches' raw audio (e.g. to mask it): strategies then do
+    not cache the frozen audio encoder's features (:func:`needs_raw_audio`)."""
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -308,6 +313,21 @@ class LoopPlugin:
         returned tensor in G steps, so a plugin may train a network here (MineGAN's miner).
         """
         return noise
+
+    def transform_batch(self, loop: GanLoop, batch: Batch) -> Batch:
+        """Map the drawn global batch before the step sees it (D and G steps alike).
+
+        Plugins are applied in order, after ``batch_fn``; the default is the identity. For
+        input augmentation (:class:`personalize.augment.AudioMasking`); a plugin must return a
+        new batch rather than change the drawn one's tensors, which a bank may share.
+        """
+        return batch
+
+
+def needs_raw_audio(plugins: Iterable[LoopPlugin]) -> bool:
+    """Whether any of ``plugins`` transforms the raw audio, so encoder features must not be
+    cached (:attr:`LoopPlugin.needs_raw_audio`)."""
+    return any(getattr(plugin, "needs_raw_audio", False) for plugin in plugins)
 
 
 def check_plugin(plugin: LoopPlugin) -> None:
@@ -667,7 +687,10 @@ class GanLoop:
         try:
             for _ in range(self.total):
                 self._call("before_iteration")
-                self.batch = self.batch_fn(self)
+                batch = self.batch_fn(self)
+                for plugin in self.plugins:
+                    batch = plugin.transform_batch(self, batch)
+                self.batch = batch
                 is_d = self.coin.random() < self.config.d_prob
                 losses = self.d_step(self.batch) if is_d else self.g_step(self.batch)
                 self.check_losses(losses, "D" if is_d else "G")

@@ -35,7 +35,15 @@ from personalize.model.adapters import (
     AdaptedGenerator,
     SpeakerAdapter,
 )
-from personalize.training import MAX_WEIGHT, GanLoop, Iterations, LearningRate, LoopPlugin, Weight
+from personalize.training import (
+    MAX_WEIGHT,
+    GanLoop,
+    Iterations,
+    LearningRate,
+    LoopPlugin,
+    Weight,
+    needs_raw_audio,
+)
 
 log = logging.getLogger(__name__)
 
@@ -154,7 +162,8 @@ class Adapter(Strategy):
         if self.config.warm_start:
             start = warm_start(adapter, base, bank, ctx.adapters)
             log.info("adapter of %s starts from %s", ctx.speaker, start or "the base (zero)")
-        if not _touches_encoder(self.config.blocks + self.config.shifts):
+        if not (_touches_encoder(self.config.blocks + self.config.shifts)
+                or needs_raw_audio(ctx.plugins)):  # fmt: skip
             bank.cache_audio_features(base)  # the shared encoder is frozen and not adapted
         schedule = [CosineLR(self.config.lr)] if self.config.schedule == "cosine" else []
         try:

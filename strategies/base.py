@@ -32,6 +32,7 @@ from personalize.training import (
     Settings,
     Weight,
     WeightAverage,
+    needs_raw_audio,
     progress_plugins,
     settings_error,
 )
@@ -309,7 +310,7 @@ class Strategy:
         step's cost on CPU. Returns whether the features were cached.
         """
         encoder = {id(p) for p in ctx.model.generator.encoder.parameters()}
-        if any(id(p) in encoder for p in self.trainable(ctx.model)):
+        if any(id(p) in encoder for p in self.trainable(ctx.model)) or needs_raw_audio(ctx.plugins):
             return False
         for bank in banks:
             bank.cache_audio_features(ctx.model.generator)

@@ -1,0 +1,106 @@
+"""Audio masking while training: SpecAugment's time and frequency masks as a loop plugin.
+
+Issue 11 found that every model memorizes what it is trained on (the source model fits its 20
+minutes to PCK 0.92 and scores 0.37 on held-out speech; an adapter fits its 2 minutes to 0.89)
+and falls back to the speaker's average pose on new speech. Masking stretches of the input
+(Park et al. 2019, "SpecAugment") is the standard regularizer of speech models against that:
+a model that cannot rely on every frame of one recording has to read the speech more broadly.
+
+:class:`AudioMasking` replaces, in each training window independently, ``time_masks`` runs of
+at most ``time_width`` audio frames and ``freq_masks`` bands of at most ``freq_width`` mel bins
+by the generator's audio mean (0 after its input normalization, so a mask carries no signal).
+Widths are drawn uniformly in 0..width as in SpecAugment; time warping is left out. Targets,
+labels and every other part of the batch are untouched, and the drawn batch itself is never
+changed in place (a bank may share its tensors). The plugin draws from its own seeded
+generator, so the loop's batch and noise draws are the same with it as without it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import torch
+from pydantic import Field
+
+from personalize.batching import Batch
+from personalize.errors import ConfigError
+from personalize.training import GanLoop, LoopPlugin, Settings, settings_error
+
+
+class AudioMaskingConfig(Settings):
+    """Bounds of the masks (SpecAugment's T, m_T, F, m_F)."""
+
+    time_masks: int = Field(2, ge=0, le=16)
+    time_width: int = Field(20, ge=0, le=1000)
+    """Largest time mask, in audio frames (100 per second: 20 is 0.2 s, about a syllable)."""
+    freq_masks: int = Field(2, ge=0, le=16)
+    freq_width: int = Field(8, ge=0, le=64)
+    """Largest frequency mask, in mel bins (of 64)."""
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+
+
+class AudioMasking(LoopPlugin):
+    """Masks time runs and mel bands of every training window's audio (see the module).
+
+    Args:
+        time_masks, time_width, freq_masks, freq_width: as :class:`AudioMaskingConfig`.
+        seed: seeds the masks' draws.
+
+    Raises:
+        ConfigError: for a bound out of range, naming it.
+    """
+
+    def __init__(
+        self,
+        *,
+        time_masks: int = 2,
+        time_width: int = 20,
+        freq_masks: int = 2,
+        freq_width: int = 8,
+        seed: int = 0,
+    ):
+        raw = dict(time_masks=time_masks, time_width=time_width, freq_masks=freq_masks,
+                   freq_width=freq_width, seed=seed)  # fmt: skip
+        try:
+            self.config = AudioMaskingConfig(**raw)
+        except ValueError as error:
+            raise settings_error(error, "audio masking", raw) from None
+        self._rng = torch.Generator().manual_seed(self.config.seed)
+
+    needs_raw_audio = True  # strategies then leave the encoder's features uncached
+
+    def transform_batch(self, loop: GanLoop, batch: Batch) -> Batch:
+        if batch.audio_features is not None:
+            raise ConfigError(
+                "audio masking needs the raw audio, but the batch carries cached audio-encoder "
+                "features; do not cache them (WindowBank.cache_audio_features) when masking"
+            )
+        fill = loop.model.generator.audio_mean.to(batch.audio.dtype)
+        keep = mask_keep(batch.audio.shape, self.config, self._rng).to(batch.audio.device)
+        return replace(batch, audio=torch.where(keep, batch.audio, fill))
+
+
+def mask_keep(
+    shape: torch.Size | tuple[int, int, int], config: AudioMaskingConfig, rng: torch.Generator
+) -> torch.Tensor:
+    """A ``(B, T_a, n_mels)`` bool tensor: False inside each window's drawn masks.
+
+    Each mask's width is uniform in 0..width and its start uniform over the positions where
+    it fits, per window and mask (SpecAugment's draws).
+    """
+    b, t, f = shape
+    keep = torch.ones(b, t, f, dtype=torch.bool)
+    for axis, count, width, size in (
+        (1, config.time_masks, config.time_width, t),
+        (2, config.freq_masks, config.freq_width, f),
+    ):
+        if not count or not width:
+            continue
+        width = min(width, size)
+        widths = torch.randint(0, width + 1, (b, count), generator=rng)
+        starts = (torch.rand(b, count, generator=rng) * (size - widths + 1)).long()
+        index = torch.arange(size)
+        inside = (index >= starts[..., None]) & (index < (starts + widths)[..., None])
+        hit = inside.any(dim=1)  # (B, size)
+        keep &= ~(hit[:, :, None] if axis == 1 else hit[:, None, :])
+    return keep

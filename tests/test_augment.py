@@ -1,0 +1,163 @@
+"""Audio masking (personalize.augment): the masks it draws and how the loop applies them."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from personalize.augment import AudioMasking, AudioMaskingConfig, mask_keep
+from personalize.batching import WindowBank
+from personalize.errors import ConfigError
+from personalize.training import GanLoop, LoopConfig, LoopPlugin, pretrain
+
+
+def _runs(row: torch.Tensor) -> list[int]:
+    """Lengths of the runs of True in a 1-D bool tensor."""
+    runs, n = [], 0
+    for value in row.tolist() + [False]:
+        if value:
+            n += 1
+        elif n:
+            runs.append(n)
+            n = 0
+    return runs
+
+
+def test_masks_are_whole_columns_and_rows_within_their_bounds():
+    config = AudioMaskingConfig(time_masks=1, time_width=5, freq_masks=1, freq_width=3)
+    keep = mask_keep((200, 40, 16), config, torch.Generator().manual_seed(0))
+    assert keep.shape == (200, 40, 16) and keep.dtype == torch.bool
+    for window in keep:
+        masked_frames = ~window.any(dim=1)  # time mask: every mel bin of those frames
+        masked_bins = ~window.any(dim=0)  # frequency mask: every frame of those bins
+        assert all(n <= 5 for n in _runs(masked_frames))
+        assert all(n <= 3 for n in _runs(masked_bins))
+        # nothing else is masked: outside the masked frames and bins every entry is kept
+        assert window[~masked_frames][:, ~masked_bins].all()
+    widths = (~keep.any(dim=2)).sum(dim=1)
+    assert set(widths.tolist()) == set(range(6))  # every width 0..5 is drawn
+    assert (~keep.any(dim=1)).sum(dim=1).max() == 3
+
+
+def test_masks_are_seeded_and_zero_bounds_mask_nothing():
+    config = AudioMaskingConfig()
+    a = mask_keep((4, 427, 64), config, torch.Generator().manual_seed(3))
+    b = mask_keep((4, 427, 64), config, torch.Generator().manual_seed(3))
+    c = mask_keep((4, 427, 64), config, torch.Generator().manual_seed(4))
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    none = AudioMaskingConfig(time_masks=0, freq_width=0)
+    assert mask_keep((4, 427, 64), none, torch.Generator()).all()
+
+
+@pytest.mark.parametrize("bad", [{"time_masks": -1}, {"freq_width": 65}, {"seed": -1}])
+def test_bad_bounds_are_refused_by_name(bad):
+    with pytest.raises(ConfigError, match=next(iter(bad))):
+        AudioMasking(**bad)
+
+
+@pytest.fixture(scope="module")
+def fresh(tiny_corpus):
+    exp = tiny_corpus.source.train.subset(minutes=1, seed=0)
+    result = pretrain(exp, iterations=0, batch_size=8, seed=0, device="cpu")
+    bank = WindowBank(exp.windows(), result.stats, 0, result.model.mode_centers.numpy())
+    return result.model, bank
+
+
+class _Seen(LoopPlugin):
+    """Records the batches each step receives, and the drawn ones (before masking)."""
+
+    def __init__(self):
+        self.stepped: list = []
+
+    def before_d_step(self, loop):
+        self.stepped.append(loop.batch)
+
+    def before_g_step(self, loop):
+        self.stepped.append(loop.batch)
+
+
+def test_the_loop_steps_on_the_masked_batch_and_leaves_the_drawn_one_alone(fresh):
+    model, bank = fresh
+    drawn = []
+
+    def batch_fn(loop):
+        batch = bank.sample(8, loop.sampler)
+        drawn.append((batch, batch.audio.clone()))
+        return batch
+
+    seen = _Seen()
+    masking = AudioMasking(time_width=40, freq_width=16, seed=1)
+    GanLoop(model, LoopConfig(iterations=6, batch_size=8), batch_fn,
+            plugins=[masking, seen]).train()  # fmt: skip
+    assert len(seen.stepped) == len(drawn) == 6
+    fill = model.generator.audio_mean
+    for (original, before), stepped in zip(drawn, seen.stepped, strict=True):
+        assert torch.equal(original.audio, before)  # the drawn batch is not changed in place
+        assert torch.equal(stepped.target, original.target)
+        assert torch.equal(stepped.modes, original.modes)
+        changed = stepped.audio != original.audio
+        assert changed.any()
+        assert torch.equal(stepped.audio[changed], fill.expand_as(stepped.audio)[changed])
+
+
+def test_masking_leaves_the_loops_own_draws_as_they_were(fresh):
+    model, bank = fresh
+
+    def draws(plugins):
+        sampled = []
+
+        def batch_fn(loop):
+            batch = bank.sample(8, loop.sampler)
+            sampled.append(batch.target.clone())
+            return batch
+
+        import copy
+
+        loop = GanLoop(copy.deepcopy(model), LoopConfig(iterations=6, batch_size=8), batch_fn,
+                       plugins=plugins)  # fmt: skip
+        loop.train()
+        return sampled, [h["d_step"] for h in loop.history]
+
+    plain, kinds = draws([])
+    masked, masked_kinds = draws([AudioMasking()])
+    assert kinds == masked_kinds
+    assert all(torch.equal(a, b) for a, b in zip(plain, masked, strict=True))
+
+
+def test_cached_audio_features_are_refused(fresh):
+    model, bank = fresh
+    batch = bank.sample(4, torch.Generator().manual_seed(0))
+    from dataclasses import replace
+
+    cached = replace(batch, audio_features=torch.zeros(4, 8, 64))
+    loop = GanLoop(model, LoopConfig(iterations=1, batch_size=4), lambda loop: cached)
+    with pytest.raises(ConfigError, match="cached audio-encoder features"):
+        AudioMasking().transform_batch(loop, cached)
+
+
+def test_strategies_leave_features_uncached_for_a_plugin_that_masks(tiny_agent, tiny_corpus):
+    """The adapter caches the frozen encoder's features unless a plugin reads raw audio."""
+    target = tiny_corpus.targets[0]
+    subset = target.train.subset(minutes=1, seed=0)
+
+    class _Kind(LoopPlugin):
+        def __init__(self):
+            self.cached: list[bool] = []
+
+        def before_g_step(self, loop):
+            self.cached.append(loop.batch.audio_features is not None)
+
+    plain, masked = _Kind(), _Kind()
+    twin = copy.deepcopy(tiny_agent)
+    tiny_agent.learn_speaker(target.name, subset, strategy="adapter", seed=0, holdout=0.0,
+                             iterations=6, plugins=[plain])  # fmt: skip
+    twin.learn_speaker(target.name, subset, strategy="adapter", seed=0, holdout=0.0,
+                       iterations=6, plugins=[AudioMasking(), masked])  # fmt: skip
+    assert plain.cached and all(plain.cached)
+    assert masked.cached and not any(masked.cached)
+    a = tiny_agent.generate(features=target.test.clips[0].audio, speaker=target.name)
+    b = twin.generate(features=target.test.clips[0].audio, speaker=target.name)
+    assert a.shape == b.shape and not np.allclose(a, b)  # the masks changed what was learned
