@@ -39,6 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from personalize import Agent, synthetic  # noqa: E402
+from personalize.augment import AudioMasking  # noqa: E402
 from personalize.continual import Task, score_learned  # noqa: E402
 
 DECODER = ["decoder.0", "decoder.1", "decoder.2", "decoder.3"]
@@ -55,6 +56,9 @@ ENCODER_TOO = ["encoder", *AFTER_ENCODER]
 NEW_DEFAULT = {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2}
 """Issue 16's first default (``lora-all-r2``, lr 3e-3), which the later variants change one
 setting of; ``lora-all-r2-lr6`` is the default since the second round."""
+
+MILD_MASKS = {"time_masks": 1, "time_width": 10, "freq_masks": 1, "freq_width": 4}
+"""One time mask of at most 0.1 s and one band of at most 4 mel bins per window."""
 
 _VARIANTS: dict[str, dict] = {
     "default": {},  # the default before issue 16
@@ -96,6 +100,28 @@ _VARIANTS: dict[str, dict] = {
         "pose_modes": "speaker",
         "importance_sampling": True,
     },
+    # twelfth session: SpecAugment-style audio masking while the adapter learns
+    # (personalize.augment.AudioMasking, seeded with the learn's seed); not settings of the
+    # adapter but a loop plugin, given here as its bounds under "audio_masking"
+    "lr6-speaker-mask": {
+        **NEW_DEFAULT,
+        "lr": 6e-3,
+        "pose_modes": "speaker",
+        "audio_masking": MILD_MASKS,
+    },
+    "lr6-speaker-mask-600": {
+        **NEW_DEFAULT,
+        "lr": 6e-3,
+        "pose_modes": "speaker",
+        "iterations": 600,
+        "audio_masking": MILD_MASKS,
+    },
+    "lr6-speaker-mask-2x20": {
+        **NEW_DEFAULT,
+        "lr": 6e-3,
+        "pose_modes": "speaker",
+        "audio_masking": {},  # AudioMasking's defaults: 2 time masks of <= 20 frames, 2 of 8 bins
+    },
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
@@ -121,9 +147,13 @@ def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool =
     agent = source if in_place else copy.deepcopy(source)
     agent.path = None
     subset = target.train.subset(minutes=2, seed=seed)
+    settings = dict(settings)
+    masks = settings.pop("audio_masking", None)
+    plugins = [] if masks is None else [AudioMasking(seed=seed, **masks)]
     report = agent.learn_speaker(
-        target.name, subset, strategy="adapter", seed=seed, holdout=0.0, **settings
-    )
+        target.name, subset, strategy="adapter", seed=seed, holdout=0.0, plugins=plugins,
+        **settings,
+    )  # fmt: skip
     row, _ = score_learned(agent, [Task(target.name, subset, target.test)], 1)
     with tempfile.TemporaryDirectory() as tmp:
         pack = agent.export_speaker(target.name, Path(tmp) / "pack.safetensors")

@@ -85,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
         "--curve-every", type=int, default=0,
         help="also score held-out and train PCK every N iterations (the schedule's curve)",
     )  # fmt: skip
+    parser.add_argument(
+        "--audio-masking", action="store_true",
+        help="mask the audio while pretraining (personalize.augment.AudioMasking, its defaults)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, help="save the pretrained agent here")
     parser.add_argument("--json", type=Path, help="also write the results as JSON here")
     args = parser.parse_args(argv)
@@ -103,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
     plugins: list[T.LoopPlugin] = [_Log(args.log_every)] if args.log_every > 0 else []
     if args.curve_every > 0:
         plugins.append(_Curve(args.curve_every, source))
+    if args.audio_masking:
+        from personalize.augment import AudioMasking
+
+        plugins.append(AudioMasking(seed=args.seed))
     start = time.perf_counter()
     agent = Agent.pretrain(
         source.train, preset=args.preset, iterations=args.iterations, seed=args.seed,
@@ -115,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         "preset": args.preset,
         "adv_weight": args.adv_weight,
         "lr": args.lr,
+        "audio_masking": args.audio_masking,
         "iterations": result.iterations,
         "train_minutes": source.train.duration / 60,
         "pretrain_seconds": result.seconds,

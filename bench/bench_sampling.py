@@ -16,7 +16,11 @@ beside the median, retrieval and unadapted-source baselines of the same subset. 
 ``Generator.mixture_weights`` or hook the style table for the duration of one scoring only:
 this is an experiment harness, the library has no such option (``docs/results.md`` says why).
 
-Variants: ``argmax`` (the default), ``mode:TAU:L``, ``style:SCALE``.
+A third kind trains nothing and samples nothing: ``gain:G`` moves every generated window's
+poses ``G`` times as far from that window's own mean pose (twelfth session: how much PCK the
+diversity target costs when the spread is simply scaled up).
+
+Variants: ``argmax`` (the default), ``mode:TAU:L``, ``style:SCALE``, ``gain:G``.
 
 Usage::
 
@@ -115,6 +119,26 @@ def style_sampling(agent: Agent, scale: float, seed: int) -> Iterator[None]:
         handle.remove()
 
 
+@contextlib.contextmanager
+def motion_gain(gain: float) -> Iterator[None]:
+    """Inside the block, every generated window's poses move ``gain`` times as far from that
+    window's own mean pose (no truth used): the plainest way to trade PCK for spread."""
+    from personalize import evaluation
+
+    generate = evaluation.generate_for_windows
+
+    def scaled(*args, **kwargs):
+        poses = generate(*args, **kwargs)
+        mean = poses.mean(axis=1, keepdims=True)
+        return mean + gain * (poses - mean)
+
+    evaluation.generate_for_windows = scaled
+    try:
+        yield
+    finally:
+        evaluation.generate_for_windows = generate
+
+
 def parse_variant(variant: str) -> tuple[str, tuple[float, ...]]:
     """``(kind, values)`` of one variant name, checked before anything is learned.
 
@@ -122,13 +146,13 @@ def parse_variant(variant: str) -> tuple[str, tuple[float, ...]]:
         SystemExit: naming the variant and the accepted forms.
     """
     kind, *values = variant.split(":")
-    counts = {"argmax": 0, "mode": 2, "style": 1}
+    counts = {"argmax": 0, "mode": 2, "style": 1, "gain": 1}
     try:
         numbers = tuple(float(v) for v in values)
     except ValueError:
         numbers = None
     if kind not in counts or numbers is None or len(numbers) != counts[kind]:
-        raise SystemExit(f"unknown variant {variant!r}: argmax, mode:TAU:L or style:SCALE")
+        raise SystemExit(f"unknown variant {variant!r}: argmax, mode:TAU:L, style:SCALE or gain:G")
     return kind, numbers
 
 
@@ -139,6 +163,8 @@ def variant_context(agent: Agent, variant: str, seed: int):
         return mode_sampling(values[0], int(values[1]), seed)
     if kind == "style":
         return style_sampling(agent, values[0], seed)
+    if kind == "gain":
+        return motion_gain(values[0])
     return contextlib.nullcontext()
 
 

@@ -57,3 +57,23 @@ def test_a_malformed_variant_is_refused_before_anything_runs(sampling):
     for bad in ("modes:1:16", "mode:1", "style:x", "argmax:1"):
         with pytest.raises(SystemExit, match="unknown variant"):
             sampling.parse_variant(bad)
+
+
+def test_motion_gain_scales_each_window_about_its_own_mean(sampling):
+    import numpy as np
+
+    from personalize import evaluation
+
+    original = evaluation.generate_for_windows
+    poses = np.random.default_rng(0).normal(size=(3, 64, 52, 2))
+    evaluation.generate_for_windows = lambda *args, **kwargs: poses
+    try:
+        with sampling.motion_gain(1.5):
+            scaled = evaluation.generate_for_windows()
+        assert evaluation.generate_for_windows() is poses  # restored after the block
+    finally:
+        evaluation.generate_for_windows = original
+    mean = poses.mean(axis=1, keepdims=True)
+    np.testing.assert_allclose(scaled.mean(axis=1, keepdims=True), mean)
+    np.testing.assert_allclose(scaled - mean, 1.5 * (poses - mean))
+    assert sampling.parse_variant("gain:1.2") == ("gain", (1.2,))
