@@ -41,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from personalize import Agent, synthetic  # noqa: E402
 from personalize.augment import AudioMasking  # noqa: E402
 from personalize.continual import Task, score_learned  # noqa: E402
+from personalize.training import LoopPlugin  # noqa: E402
 
 DECODER = ["decoder.0", "decoder.1", "decoder.2", "decoder.3"]
 HEAD = [*DECODER, "output", "cluster"]
@@ -116,6 +117,12 @@ _VARIANTS: dict[str, dict] = {
         "iterations": 600,
         "audio_masking": MILD_MASKS,
     },
+    "lr6-speaker-spread1": {  # a loop plugin too (SpreadMatching), weight 1
+        **NEW_DEFAULT,
+        "lr": 6e-3,
+        "pose_modes": "speaker",
+        "spread_weight": 1.0,
+    },
     "lr6-speaker-mask-2x20": {
         **NEW_DEFAULT,
         "lr": 6e-3,
@@ -141,6 +148,24 @@ def load_corpus(name: str, seed: int = 0) -> synthetic.Corpus:
     return make_check_corpus(seed)
 
 
+class SpreadMatching(LoopPlugin):
+    """A generator term |std(generated) − std(true)| per pose dimension over the new speaker's
+    frames of the batch, times ``weight`` (issue 11, twelfth session: a learned spread instead
+    of a scaled one)."""
+
+    def __init__(self, weight: float):
+        self.weight = weight
+
+    def g_losses(self, loop, batch, output) -> dict:
+        rows = batch.current
+        if batch.target is None or int(rows.sum()) < 2:
+            return {}
+        made, true = output.poses[rows], batch.target[rows]
+        spread = made.reshape(-1, made.shape[-1]).std(dim=0)
+        wanted = true.reshape(-1, true.shape[-1]).std(dim=0)
+        return {"spread": self.weight * (spread - wanted).abs().mean()}
+
+
 def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool = False) -> dict:
     """Learn one target from a private copy of ``source`` (or, ``in_place``, into ``source``
     itself: the sequence of a warm-start variant); its held-out scores and costs."""
@@ -149,7 +174,10 @@ def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool =
     subset = target.train.subset(minutes=2, seed=seed)
     settings = dict(settings)
     masks = settings.pop("audio_masking", None)
+    spread = settings.pop("spread_weight", None)
     plugins = [] if masks is None else [AudioMasking(seed=seed, **masks)]
+    if spread is not None:
+        plugins.append(SpreadMatching(spread))
     report = agent.learn_speaker(
         target.name, subset, strategy="adapter", seed=seed, holdout=0.0, plugins=plugins,
         **settings,

@@ -47,6 +47,33 @@ class _Log(T.LoopPlugin):
               flush=True)  # fmt: skip
 
 
+class SpeechTarget(T.LoopPlugin):
+    """An auxiliary target from the speech itself (issue 11, twelfth session): a small head
+    reconstructs each pose frame's pooled, normalized log-mel from the decoder's input (L1,
+    ``weight``), so that the U-Net keeps what the encoder read. The head has its own Adam
+    optimizer (the loop's steps only the generator) and is thrown away after pretraining."""
+
+    def __init__(self, weight: float):
+        self.weight, self.head, self.opt = weight, None, None
+
+    def g_losses(self, loop: T.GanLoop, batch, output) -> dict:
+        import torch.nn.functional as F
+
+        z = output.activations[0]  # (B, C, T): the decoder's input
+        g = loop.model.generator
+        audio = (batch.audio - g.audio_mean) / g.audio_std
+        target = F.adaptive_avg_pool1d(audio.transpose(1, 2), z.shape[-1])  # (B, n_mels, T)
+        if self.head is None:
+            self.head = torch.nn.Conv1d(z.shape[1], target.shape[1], 3, padding=1).to(z.device)
+            self.opt = torch.optim.Adam(self.head.parameters(), lr=loop.config.lr)
+        self.opt.zero_grad(set_to_none=True)
+        return {"speech": self.weight * F.l1_loss(self.head(z), target)}
+
+    def after_g_step(self, loop: T.GanLoop) -> None:
+        if self.opt is not None:
+            self.opt.step()
+
+
 class _Curve(T.LoopPlugin):
     """Scores held-out and (a 2-minute slice of) train PCK every ``every`` iterations."""
 
@@ -89,6 +116,10 @@ def main(argv: list[str] | None = None) -> int:
         "--audio-masking", action="store_true",
         help="mask the audio while pretraining (personalize.augment.AudioMasking, its defaults)",
     )  # fmt: skip
+    parser.add_argument(
+        "--speech-target", type=float, default=0.0, metavar="WEIGHT",
+        help="add the auxiliary speech-reconstruction term with this weight (SpeechTarget)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, help="save the pretrained agent here")
     parser.add_argument("--json", type=Path, help="also write the results as JSON here")
     args = parser.parse_args(argv)
@@ -111,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         from personalize.augment import AudioMasking
 
         plugins.append(AudioMasking(seed=args.seed))
+    if args.speech_target > 0:
+        plugins.append(SpeechTarget(args.speech_target))
     start = time.perf_counter()
     agent = Agent.pretrain(
         source.train, preset=args.preset, iterations=args.iterations, seed=args.seed,
@@ -124,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         "adv_weight": args.adv_weight,
         "lr": args.lr,
         "audio_masking": args.audio_masking,
+        "speech_target": args.speech_target,
         "iterations": result.iterations,
         "train_minutes": source.train.duration / 60,
         "pretrain_seconds": result.seconds,
