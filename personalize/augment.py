@@ -12,7 +12,8 @@ by the generator's audio mean (0 after its input normalization, so a mask carrie
 Widths are drawn uniformly in 0..width as in SpecAugment; time warping is left out. Targets,
 labels and every other part of the batch are untouched, and the drawn batch itself is never
 changed in place (a bank may share its tensors). The plugin draws from its own seeded
-generator, so the loop's batch and noise draws are the same with it as without it.
+generator, restarted at every training run, so the loop's batch and noise draws are the same
+with it as without it and one instance gives every run it is passed to the same masks.
 """
 
 from __future__ import annotations
@@ -68,6 +69,11 @@ class AudioMasking(LoopPlugin):
         self._rng = torch.Generator().manual_seed(self.config.seed)
 
     needs_raw_audio = True  # strategies then leave the encoder's features uncached
+
+    def before_training(self, loop: GanLoop) -> None:
+        # Every training run starts the masks' stream again, so that one instance passed to
+        # several learns gives each the masks a fresh instance would (same seed, same model).
+        self._rng = torch.Generator().manual_seed(self.config.seed)
 
     def transform_batch(self, loop: GanLoop, batch: Batch) -> Batch:
         if batch.audio_features is not None:

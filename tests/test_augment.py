@@ -161,3 +161,19 @@ def test_strategies_leave_features_uncached_for_a_plugin_that_masks(tiny_agent, 
     a = tiny_agent.generate(features=target.test.clips[0].audio, speaker=target.name)
     b = twin.generate(features=target.test.clips[0].audio, speaker=target.name)
     assert a.shape == b.shape and not np.allclose(a, b)  # the masks changed what was learned
+
+
+def test_one_instance_gives_every_training_run_the_same_masks(fresh):
+    model, bank = fresh
+    masking = AudioMasking(seed=5)
+
+    def masked_audio():
+        seen = _Seen()
+        draw = lambda loop: bank.sample(8, loop.sampler)  # noqa: E731
+        loop = GanLoop(copy.deepcopy(model), LoopConfig(iterations=4, batch_size=8), draw,
+                       plugins=[masking, seen])  # fmt: skip
+        loop.train()
+        return [b.audio for b in seen.stepped]
+
+    first, second = masked_audio(), masked_audio()
+    assert all(torch.equal(a, b) for a, b in zip(first, second, strict=True))
