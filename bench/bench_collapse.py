@@ -6,7 +6,9 @@ checkpoints on the speaker's held-out clips *and on its own 2 training minutes*.
 diversity ratio is low on the training windows too tells underfitting (the generator has not
 yet learned the gestures it was shown) from a generalization limit (it has, but cannot tell
 from new speech which gesture comes). Each ``--variant`` overrides strategy settings
-(``name:key=value;key=value``, values in JSON), e.g. ``adv1:adv_weight=1.0``.
+(``name:key=value;key=value``, values in JSON), e.g. ``adv1:adv_weight=1.0``; the key
+``audio_masking`` takes :class:`personalize.augment.AudioMasking`'s bounds as a JSON object
+instead and masks the audio while learning (seeded with ``--seed``).
 
 Usage::
 
@@ -33,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import default_source, saved_source  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
+from personalize.augment import AudioMasking  # noqa: E402
 from personalize.baselines import baseline_scores  # noqa: E402
 from personalize.evaluation import evaluate_model  # noqa: E402
 from personalize.training import LoopPlugin  # noqa: E402
@@ -113,6 +116,9 @@ def main() -> None:
         for name, settings in variants:
             agent = new_source()
             plugin = SplitCheckpoints(at, {"test": target.test, "train": train}, agent.stats, name)
+            settings = dict(settings)
+            masks = settings.pop("audio_masking", None)  # a loop plugin, not a setting
+            masking = [] if masks is None else [AudioMasking(seed=args.seed, **masks)]
             start = time.perf_counter()
             agent.learn_speaker(
                 target.name,
@@ -120,7 +126,7 @@ def main() -> None:
                 strategy=args.strategy,
                 holdout=0.0,
                 seed=args.seed,
-                plugins=[plugin],
+                plugins=[*masking, plugin],
                 **{"iterations": max(at), **settings},
             )
             print(f"# {speaker} {name}: {time.perf_counter() - start:.0f} s", flush=True)
