@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -114,8 +115,6 @@ def test_masking_leaves_the_loops_own_draws_as_they_were(fresh):
             sampled.append(batch.target.clone())
             return batch
 
-        import copy
-
         loop = GanLoop(copy.deepcopy(model), LoopConfig(iterations=6, batch_size=8), batch_fn,
                        plugins=plugins)  # fmt: skip
         loop.train()
@@ -130,16 +129,17 @@ def test_masking_leaves_the_loops_own_draws_as_they_were(fresh):
 def test_cached_audio_features_are_refused(fresh):
     model, bank = fresh
     batch = bank.sample(4, torch.Generator().manual_seed(0))
-    from dataclasses import replace
-
     cached = replace(batch, audio_features=torch.zeros(4, 8, 64))
     loop = GanLoop(model, LoopConfig(iterations=1, batch_size=4), lambda loop: cached)
     with pytest.raises(ConfigError, match="cached audio-encoder features"):
         AudioMasking().transform_batch(loop, cached)
 
 
-def test_strategies_leave_features_uncached_for_a_plugin_that_masks(tiny_agent, tiny_corpus):
-    """The adapter caches the frozen encoder's features unless a plugin reads raw audio."""
+@pytest.mark.parametrize("strategy", ["adapter", "cdiffgan"])  # its own check / the shared one
+def test_strategies_leave_features_uncached_for_a_plugin_that_masks(
+    tiny_agent, tiny_corpus, strategy
+):
+    """A strategy that freezes the encoder caches its features unless a plugin reads raw audio."""
     target = tiny_corpus.targets[0]
     subset = target.train.subset(minutes=1, seed=0)
 
@@ -152,9 +152,9 @@ def test_strategies_leave_features_uncached_for_a_plugin_that_masks(tiny_agent, 
 
     plain, masked = _Kind(), _Kind()
     twin = copy.deepcopy(tiny_agent)
-    tiny_agent.learn_speaker(target.name, subset, strategy="adapter", seed=0, holdout=0.0,
+    tiny_agent.learn_speaker(target.name, subset, strategy=strategy, seed=0, holdout=0.0,
                              iterations=6, plugins=[plain])  # fmt: skip
-    twin.learn_speaker(target.name, subset, strategy="adapter", seed=0, holdout=0.0,
+    twin.learn_speaker(target.name, subset, strategy=strategy, seed=0, holdout=0.0,
                        iterations=6, plugins=[AudioMasking(), masked])  # fmt: skip
     assert plain.cached and all(plain.cached)
     assert masked.cached and not any(masked.cached)
