@@ -120,14 +120,34 @@ def main(argv: list[str] | None = None) -> int:
         "--speech-target", type=float, default=0.0, metavar="WEIGHT",
         help="add the auxiliary speech-reconstruction term with this weight (SpeechTarget)",
     )  # fmt: skip
+    parser.add_argument(
+        "--source-minutes", type=float, default=20.0,
+        help="minutes of the source speaker's training data (make_corpus's default: 20); the "
+        "targets' data does not depend on it",
+    )  # fmt: skip
+    parser.add_argument(
+        "--extra-speakers", type=int, default=0, metavar="N",
+        help="also pretrain on N more speakers (the corpus's targets after the benchmark's four: "
+        "lec_evol, speaker_6, ...), each with --source-minutes of data; scored on lec_cosmic",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, help="save the pretrained agent here")
     parser.add_argument("--json", type=Path, help="also write the results as JSON here")
     args = parser.parse_args(argv)
 
     start = time.perf_counter()
-    corpus = synthetic.make_corpus(seed=0)
-    corpus_seconds = time.perf_counter() - start
+    corpus = synthetic.make_corpus(seed=0, source_minutes=args.source_minutes)
     source = corpus.source
+    train = [source.train]
+    if args.extra_speakers > 0:  # speakers 6.. of a larger corpus; the benchmark's are 1-4
+        bench_targets = len(corpus.targets)
+        larger = synthetic.make_corpus(
+            seed=0, num_targets=bench_targets + args.extra_speakers,
+            target_minutes=args.source_minutes, cache=False,
+        )  # fmt: skip
+        extra = larger.targets[bench_targets:]
+        train += [speaker.train for speaker in extra]
+        print(f"# extra source speakers: {', '.join(s.name for s in extra)}", flush=True)
+    corpus_seconds = time.perf_counter() - start
     print(
         f"# source {source.name}: {source.train.duration / 60:.1f} min train, "
         f"{source.test.duration / 60:.1f} min test (corpus built in {corpus_seconds:.0f} s); "
@@ -146,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         plugins.append(SpeechTarget(args.speech_target))
     start = time.perf_counter()
     agent = Agent.pretrain(
-        source.train, preset=args.preset, iterations=args.iterations, seed=args.seed,
+        train if len(train) > 1 else source.train, preset=args.preset,
+        iterations=args.iterations, seed=args.seed,
         validation=source.test, device=args.device, plugins=plugins, adv_weight=args.adv_weight,
         lr=args.lr,
     )  # fmt: skip
@@ -160,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         "speech_target": args.speech_target,
         "iterations": result.iterations,
         "train_minutes": source.train.duration / 60,
+        "extra_speakers": args.extra_speakers,
         "pretrain_seconds": result.seconds,
         "wall_seconds": wall,
         "corpus_seconds": corpus_seconds,

@@ -282,6 +282,17 @@ def test_benchmark_on_a_speaker_folder_data_dir(data_dir, tmp_path):
     assert_one_line_error(bad.stderr, "another configuration")
 
 
+def test_benchmark_source_minutes_reach_the_corpus_and_a_refusal_writes_nothing(tmp_path, data_dir):
+    out = tmp_path / "bench"
+    bad = invoke("benchmark", "--out", out, "--source-minutes", "0", "--strategies", "finetune")
+    assert bad.exit_code == 1
+    assert_one_line_error(bad.stderr, "source_minutes must be a positive number")
+    assert not (out / "config.json").exists()  # the corrected rerun of this --out is not blocked
+    both = invoke("benchmark", "--out", out, "--source-minutes", "60", "--data", data_dir)
+    assert both.exit_code == 1
+    assert_one_line_error(both.stderr, "--source-minutes")
+
+
 def test_pretrain_keeps_the_agent_default_of_source_inputs():
     import inspect
 

@@ -517,11 +517,13 @@ def run_benchmark(
         )
     if finished_only:
         return _report_finished(config, out, report)
-    _write_json(out / "config.json", current)
     data = load_benchmark_data(config)
     for name, train, _ in data.targets:
         if train.num_windows(WINDOW, WINDOW) < round(config.minutes * 60 * 15 / WINDOW):
             raise DataError(f"speaker {name!r} has less than {config.minutes} min of train data")
+    # Written once the data loads: a run refused for its data (a bad corpus size, too few
+    # minutes) leaves no config behind that would block the corrected rerun of the same --out.
+    _write_json(out / "config.json", current)
     start = time.perf_counter()
     _source_agent(config, data, out, progress)
     baselines = [_baselines(config, data, out, seed) for seed in config.seeds]

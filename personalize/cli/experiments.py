@@ -176,6 +176,13 @@ def benchmark(
             rich_help_panel=TRAINING,
         ),
     ] = 0.0,
+    source_minutes: Annotated[
+        float | None,
+        typer.Option(
+            help="Training minutes of the synthetic source speaker (default: the corpus's 20).",
+            rich_help_panel=DATA,
+        ),
+    ] = None,
     finished_only: Annotated[
         bool,
         typer.Option(
@@ -208,6 +215,12 @@ def benchmark(
         "targets": split_names(targets, "--targets"),
         "holdout": holdout,
     }
+    if source_minutes is not None:
+        if data is not None:
+            raise ConfigError(
+                "--source-minutes sizes the synthetic corpus; it cannot go with --data"
+            )
+        settings["corpus_sizes"] = {"source_minutes": source_minutes}
     chosen = split_names(strategies_, "--strategies")
     if chosen is not None:
         settings["strategies"] = chosen
