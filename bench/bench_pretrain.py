@@ -126,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         "targets' data does not depend on it",
     )  # fmt: skip
     parser.add_argument(
+        "--corpus", choices=("synthetic", "check"), default="synthetic",
+        help="the default synthetic corpus, or bench/check_corpus.py's (real speakers' statistics)",
+    )  # fmt: skip
+    parser.add_argument(
         "--extra-speakers", type=int, default=0, metavar="N",
         help="also pretrain on N more speakers (the corpus's targets after the benchmark's four: "
         "lec_evol, speaker_6, ...), each with --source-minutes of data; scored on lec_cosmic",
@@ -133,9 +137,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help="save the pretrained agent here")
     parser.add_argument("--json", type=Path, help="also write the results as JSON here")
     args = parser.parse_args(argv)
+    if args.extra_speakers > 0 and args.corpus == "check":
+        parser.error("--extra-speakers is for the synthetic corpus")
 
     start = time.perf_counter()
-    corpus = synthetic.make_corpus(seed=0, source_minutes=args.source_minutes)
+    if args.corpus == "check":
+        from check_corpus import make_check_corpus
+
+        corpus = make_check_corpus(0, source_minutes=args.source_minutes)
+    else:
+        corpus = synthetic.make_corpus(seed=0, source_minutes=args.source_minutes)
     source = corpus.source
     train = [source.train]
     if args.extra_speakers > 0:  # speakers 6.. of a larger corpus; the benchmark's are 1-4
@@ -174,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - start
     result = agent.pretrain_result
     summary = {
+        "corpus": args.corpus,
         "preset": args.preset,
         "adv_weight": args.adv_weight,
         "lr": args.lr,
