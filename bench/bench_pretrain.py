@@ -131,14 +131,14 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     parser.add_argument(
         "--extra-speakers", type=int, default=0, metavar="N",
-        help="also pretrain on N more speakers (the corpus's targets after the benchmark's four: "
-        "lec_evol, speaker_6, ...), each with --source-minutes of data; scored on lec_cosmic",
+        help="also pretrain on N more speakers, each with --source-minutes of data, scored on the "
+        "source speaker only: the synthetic corpus's targets after the benchmark's four (lec_evol, "
+        "speaker_6, ...), or the check corpus's next real speakers' statistics in name order "
+        "(bee, corden, ellen, ...)",
     )  # fmt: skip
     parser.add_argument("--out", type=Path, help="save the pretrained agent here")
     parser.add_argument("--json", type=Path, help="also write the results as JSON here")
     args = parser.parse_args(argv)
-    if args.extra_speakers > 0 and args.corpus == "check":
-        parser.error("--extra-speakers is for the synthetic corpus")
 
     start = time.perf_counter()
     if args.corpus == "check":
@@ -149,12 +149,23 @@ def main(argv: list[str] | None = None) -> int:
         corpus = synthetic.make_corpus(seed=0, source_minutes=args.source_minutes)
     source = corpus.source
     train = [source.train]
-    if args.extra_speakers > 0:  # speakers 6.. of a larger corpus; the benchmark's are 1-4
+    if args.extra_speakers > 0:  # speakers after the benchmark's targets of a larger corpus
         bench_targets = len(corpus.targets)
-        larger = synthetic.make_corpus(
-            seed=0, num_targets=bench_targets + args.extra_speakers,
-            target_minutes=args.source_minutes, cache=False,
-        )  # fmt: skip
+        if args.corpus == "check":
+            from check_corpus import SOURCE, TARGETS, load_stats
+
+            others = [n for n in sorted(load_stats()) if n not in (SOURCE, *TARGETS)]
+            if args.extra_speakers > len(others):
+                parser.error(f"the check corpus has {len(others)} more speakers")
+            larger = make_check_corpus(
+                0, targets=(*TARGETS, *others[: args.extra_speakers]),
+                target_minutes=args.source_minutes,
+            )  # fmt: skip
+        else:
+            larger = synthetic.make_corpus(
+                seed=0, num_targets=bench_targets + args.extra_speakers,
+                target_minutes=args.source_minutes, cache=False,
+            )  # fmt: skip
         extra = larger.targets[bench_targets:]
         train += [speaker.train for speaker in extra]
         print(f"# extra source speakers: {', '.join(s.name for s in extra)}", flush=True)

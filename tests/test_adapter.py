@@ -249,3 +249,42 @@ def test_layout_difference_names_what_differs(tiny_agent):
     assert base.layout_difference(SpeakerAdapter(gen, row=0, rank=2)) == "shifted parameters"
     other_alpha = SpeakerAdapter(gen, row=0, rank=2, alpha=2.0, shifts=["output"])
     assert base.layout_difference(other_alpha) == "low-rank blocks and alpha"
+
+
+def _id_gradient(model, row: int, seed: int = 0) -> torch.Tensor:
+    """Gradient of L_id (speaker ``row``) with respect to a batch of pose windows."""
+    from personalize.training import id_loss
+
+    gen = torch.Generator().manual_seed(seed)
+    poses = torch.randn(4, 64, model.config.pose_dim, generator=gen).requires_grad_(True)
+    logits = model.style_encoder(poses)
+    id_loss(logits, torch.full((4,), row, dtype=torch.long)).backward()
+    return poses.grad
+
+
+def test_l_id_is_exactly_zero_for_a_new_speaker_of_a_one_speaker_source(tiny_agent):
+    # P's output for a new speaker starts as the mean of the known speakers' outputs; with one
+    # source speaker the two logits are equal, so L_id is the constant log 2.
+    model = tiny_agent.model.clone()
+    row = model.add_speaker("mean")
+    assert torch.count_nonzero(_id_gradient(model, row)) == 0
+
+
+def test_the_adapter_leaves_l_id_out_where_it_would_pull_to_no_known_speaker(tiny_corpus):
+    from personalize import Agent
+
+    # Two source speakers: P is trained to tell them apart, and a new speaker's L_id is no
+    # longer flat. An adapter's batches hold its speaker alone, so P could never learn it.
+    two = [tiny_corpus.source.train, tiny_corpus.targets[3].train]
+    agent = Agent.pretrain(two, iterations=20, seed=0, device="cpu", keep_inputs_minutes=0)
+    probe = agent.model.clone()
+    assert torch.count_nonzero(_id_gradient(probe, probe.add_speaker("mean"))) > 0
+
+    subset = tiny_corpus.targets[0].train.subset(minutes=1, seed=0)
+    report = agent.learn_speaker("oliver", subset, strategy="adapter", seed=0, **FAST)
+    assert report.history and not any("id" in step for step in report.history)
+    assert report.config["id_weight"] == 0.0
+    heavy = agent.learn_speaker(
+        "oliver_id", subset, strategy="adapter", seed=0, id_weight=1.0, **FAST
+    )
+    assert any("id" in step for step in heavy.history)  # still there when asked for
