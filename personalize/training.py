@@ -469,6 +469,9 @@ class GanLoop:
         """Loss terms of the last step."""
         self.history: list[dict[str, float]] = []
         """Loss terms of every step, with the iteration and the step kind."""
+        self.style_known: set[int] = set()
+        """Style rows the style encoder P has been trained on in this loop (D steps on batches
+        of several speakers): the rows L_id covers (:meth:`id_rows`)."""
         self.g_module: nn.Module = self.generator
         self.c_module: nn.Module = self.critics
         if self.dist.enabled:
@@ -621,6 +624,8 @@ class GanLoop:
         # rather than skipping, so every critic parameter stays in the graph under DDP.)
         several = bool((real_batch.speaker != real_batch.speaker[0]).any())
         loss_p = id_loss(style_logits, real_batch.speaker) * (1.0 if several else 0.0)
+        if several:
+            self.style_known.update(real_batch.speaker.unique().tolist())
         (loss_d + loss_p).backward()
         self._clip_and_step(list(self.critics.parameters()), self.d_opt, "D")
         self._call("after_d_step")
@@ -664,10 +669,28 @@ class GanLoop:
             terms["adv"] = self.adv_weight * adv
         if batch.modes is not None and self.config.mix_weight > 0:
             terms["mix"] = self.config.mix_weight * mix_loss(out.mode_logits, batch.modes)
-        if self.config.id_weight > 0:
-            logits = self.model.style_encoder(out.poses)
-            terms["id"] = self.config.id_weight * id_loss(logits, batch.speaker)
+        rows = self.id_rows(batch) if self.config.id_weight > 0 else None
+        if rows is not None and bool(rows.any()):
+            logits = self.model.style_encoder(out.poses[rows])
+            terms["id"] = self.config.id_weight * id_loss(logits, batch.speaker[rows])
         return terms
+
+    def id_rows(self, batch: Batch) -> torch.Tensor:
+        """Rows L_id covers: those of the speakers P has been trained on in this loop
+        (:attr:`style_known`).
+
+        Departure from SPEC 3, which puts L_id on every row. P learns speakers only from
+        batches that hold several (:meth:`d_step`). A speaker P never learned has the output
+        :meth:`StyleEncoder.add_speaker` gave it, the mean of the other speakers' outputs, and
+        L_id would pull its poses towards where none of those speakers is: below the median
+        pose from a multi-speaker source (docs/strategies.md, "L_id and the style encoder").
+        With one source speaker every output is the same and the term was exactly zero
+        anyway. So the strategies whose batches hold one real speaker (finetune, minegan,
+        mergan-ra, diffgan, cdiffgan, adapter) train without L_id; pretraining on several
+        speakers, replay, mergan-jtr and joint keep it from their first D step on.
+        """
+        known = torch.tensor(sorted(self.style_known), dtype=batch.speaker.dtype)
+        return torch.isin(batch.speaker, known.to(batch.speaker.device))
 
     # -- the loop --------------------------------------------------------------------------
     def train(self, iterations: int | None = None) -> GanLoop:

@@ -67,17 +67,7 @@ class AdapterConfig(StrategyConfig):
     issue 16 (3e-3 before): at 300 iterations the adapter had not finished moving; over three
     seeds of the check corpus FID 83.2 against 97.4 and PCK 0.414 against 0.403, the synthetic
     corpus alike (``docs/strategies.md``); 1e-2 is no better."""
-    id_weight: Weight = 0.0
-    """Weight of L_id. 0 since issue 11's fifteenth session (1.0 before, as in DiffGAN):
-    departure from L_shift's definition. An adapter's batches hold its speaker alone, so the
-    style encoder P never learns the new speaker (the loop trains P only on batches of several
-    speakers), and P's output for it stays the mean of the known speakers' outputs. With one
-    source speaker that output equals the source's, and L_id's gradient is exactly zero (the
-    same adapter to the last digit with weight 0 or 1). With several source speakers P is a
-    trained classifier, and L_id pulls the new speaker's poses towards where no known speaker
-    is: from a 4-speaker source the default adapter fell to a mean held-out PCK of 0.429,
-    below the median pose, and without L_id it scores 0.560 (docs/results.md, "A
-    multi-speaker source")."""
+    id_weight: Weight = 1.0
     shifts: list[str] = Field(default_factory=lambda: list(DEFAULT_SHIFTS))
     """Generator blocks whose biases and GroupNorm scales/offsets get full shift deltas (a
     FiLM-style per-channel scale and shift of their features): by default the same blocks as

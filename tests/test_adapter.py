@@ -270,21 +270,22 @@ def test_l_id_is_exactly_zero_for_a_new_speaker_of_a_one_speaker_source(tiny_age
     assert torch.count_nonzero(_id_gradient(model, row)) == 0
 
 
-def test_the_adapter_leaves_l_id_out_where_it_would_pull_to_no_known_speaker(tiny_corpus):
+def test_l_id_covers_only_speakers_the_style_encoder_has_learned(tiny_corpus):
     from personalize import Agent
 
-    # Two source speakers: P is trained to tell them apart, and a new speaker's L_id is no
-    # longer flat. An adapter's batches hold its speaker alone, so P could never learn it.
+    # Two source speakers: pretraining batches hold both, so P learns them and L_id is on
+    # from P's first step; a new speaker's L_id is then no longer flat.
     two = [tiny_corpus.source.train, tiny_corpus.targets[3].train]
     agent = Agent.pretrain(two, iterations=20, seed=0, device="cpu", keep_inputs_minutes=0)
+    history = agent.pretrain_result.history
+    first_d = next(i for i, step in enumerate(history) if "style_encoder" in step)
+    assert all("id" in step for step in history[first_d:] if "rec" in step)
     probe = agent.model.clone()
     assert torch.count_nonzero(_id_gradient(probe, probe.add_speaker("mean"))) > 0
 
+    # An adapter's batches hold its speaker alone: P never learns it, so at the default
+    # weight (1) L_id never pulls the new speaker towards where no known speaker is.
     subset = tiny_corpus.targets[0].train.subset(minutes=1, seed=0)
     report = agent.learn_speaker("oliver", subset, strategy="adapter", seed=0, **FAST)
+    assert report.config["id_weight"] == 1.0
     assert report.history and not any("id" in step for step in report.history)
-    assert report.config["id_weight"] == 0.0
-    heavy = agent.learn_speaker(
-        "oliver_id", subset, strategy="adapter", seed=0, id_weight=1.0, **FAST
-    )
-    assert any("id" in step for step in heavy.history)  # still there when asked for

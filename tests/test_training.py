@@ -330,7 +330,9 @@ def test_every_hook_fires_in_order(small_source):
     assert rec.calls.count("before_d_step") == sum(kinds)
     assert rec.calls.count("after_g_step") == len(kinds) - sum(kinds)
     assert all("extra" in h for h in loop.history if not h["d_step"])
-    assert all({"rec", "adv", "mix", "id"} <= h.keys() for h in loop.history if not h["d_step"])
+    assert all({"rec", "adv", "mix"} <= h.keys() for h in loop.history if not h["d_step"])
+    # one speaker's windows: P never learns a speaker, so L_id stays off (GanLoop.id_rows)
+    assert not any("id" in h for h in loop.history) and not loop.style_known
     assert all({"d", "style_encoder"} <= h.keys() for h in loop.history if h["d_step"])
     assert loop.iteration == 8 and not model.training
 
