@@ -54,8 +54,8 @@ OLD_DEFAULT = {
     "id_weight": 1.0,
 }  # fmt: skip
 """The adapter's settings before issue 16 (every variant starts from them; the source's pose
-modes, which every adapter used until issue 11's tenth session; L_id at weight 1, as until its
-fifteenth)."""
+modes, which every adapter used until issue 11's tenth session; L_id at the adapter's weight of
+1, which applies to an adapter only before issue 11's fifteenth session)."""
 ENCODER_TOO = ["encoder", *AFTER_ENCODER]
 """Shift deltas on the audio encoder as well (its features can no longer be cached)."""
 NEW_DEFAULT = {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2}
@@ -133,15 +133,16 @@ _VARIANTS: dict[str, dict] = {
         "pose_modes": "speaker",
         "audio_masking": {},  # AudioMasking's defaults: 2 time masks of <= 20 frames, 2 of 8 bins
     },
-    # fifteenth session: why a multi-speaker source fails the adapter (L_id's pull); the
-    # default since
+    # fifteenth session: why a multi-speaker source fails the adapter (L_id's pull). Since the
+    # loop applies L_id only to speakers the style encoder learned (GanLoop.id_rows), which an
+    # adapter's speaker never is, every variant here trains without it: this variant and
+    # lr6-speaker-modes are then the same adapter
     "lr6-speaker-noid": {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "speaker", "id_weight": 0.0},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
 defaults (``lora-all-r2-lr6`` was the default from issue 16's second round,
-``lr6-speaker-modes`` from issue 11's tenth session, ``lr6-speaker-noid`` since its
-fifteenth)."""
+``lr6-speaker-modes`` since issue 11's tenth session)."""
 
 METRICS = ("pck", "fid", "bc", "diversity", "grounding_pck")
 PF = ("pck", "fid")

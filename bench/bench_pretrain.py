@@ -25,6 +25,7 @@ import torch
 
 from personalize import Agent, synthetic
 from personalize import training as T
+from personalize.agent import SOURCE_KEEP_INPUTS_MINUTES
 
 
 class _Log(T.LoopPlugin):
@@ -136,6 +137,11 @@ def main(argv: list[str] | None = None) -> int:
         "speaker_6, ...), or the check corpus's next real speakers' statistics in name order "
         "(bee, corden, ellen, ...)",
     )  # fmt: skip
+    parser.add_argument(
+        "--keep-inputs-minutes", type=float, default=SOURCE_KEEP_INPUTS_MINUTES, metavar="M",
+        help="minutes of each source speaker's inputs the saved agent keeps for rehearsal (the "
+        "product default; the benchmark's protocol keeps 0)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, help="save the pretrained agent here")
     parser.add_argument("--json", type=Path, help="also write the results as JSON here")
     args = parser.parse_args(argv)
@@ -191,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         train if len(train) > 1 else source.train, preset=args.preset,
         iterations=args.iterations, seed=args.seed,
         validation=source.test, device=args.device, plugins=plugins, adv_weight=args.adv_weight,
-        lr=args.lr,
+        lr=args.lr, keep_inputs_minutes=args.keep_inputs_minutes,
     )  # fmt: skip
     wall = time.perf_counter() - start
     result = agent.pretrain_result
@@ -205,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         "iterations": result.iterations,
         "train_minutes": source.train.duration / 60,
         "extra_speakers": args.extra_speakers,
+        "keep_inputs_minutes": args.keep_inputs_minutes,
         "pretrain_seconds": result.seconds,
         "wall_seconds": wall,
         "corpus_seconds": corpus_seconds,
