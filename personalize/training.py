@@ -684,10 +684,11 @@ class GanLoop:
         :meth:`StyleEncoder.add_speaker` gave it, the mean of the other speakers' outputs, and
         L_id would pull its poses towards where none of those speakers is: below the median
         pose from a multi-speaker source (docs/strategies.md, "L_id and the style encoder").
-        With one source speaker every output is the same and the term was exactly zero
-        anyway. So the strategies whose batches hold one real speaker (finetune, minegan,
-        mergan-ra, diffgan, cdiffgan, adapter) train without L_id; pretraining on several
-        speakers, replay, mergan-jtr and joint keep it from their first D step on.
+        With one source speaker every output is the same and the term was flat anyway (its
+        gradient zero up to floating-point rounding). So the strategies whose batches hold one
+        real speaker (finetune, minegan, mergan-ra, diffgan, cdiffgan, adapter) train without
+        L_id; pretraining on several speakers, replay, mergan-jtr and joint keep it from their
+        first D step on.
         """
         known = torch.tensor(sorted(self.style_known), dtype=batch.speaker.dtype)
         return torch.isin(batch.speaker, known.to(batch.speaker.device))

@@ -251,23 +251,26 @@ def test_layout_difference_names_what_differs(tiny_agent):
     assert base.layout_difference(other_alpha) == "low-rank blocks and alpha"
 
 
-def _id_gradient(model, row: int, seed: int = 0) -> torch.Tensor:
-    """Gradient of L_id (speaker ``row``) with respect to a batch of pose windows."""
+def _id_logits_and_gradient(model, row: int, seed: int = 0):
+    """P's logits for a batch of pose windows, and L_id's gradient (speaker ``row``) on them."""
     from personalize.training import id_loss
 
     gen = torch.Generator().manual_seed(seed)
     poses = torch.randn(4, 64, model.config.pose_dim, generator=gen).requires_grad_(True)
     logits = model.style_encoder(poses)
     id_loss(logits, torch.full((4,), row, dtype=torch.long)).backward()
-    return poses.grad
+    return logits.detach(), poses.grad
 
 
-def test_l_id_is_exactly_zero_for_a_new_speaker_of_a_one_speaker_source(tiny_agent):
+def test_l_id_is_flat_for_a_new_speaker_of_a_one_speaker_source(tiny_agent):
     # P's output for a new speaker starts as the mean of the known speakers' outputs; with one
-    # source speaker the two logits are equal, so L_id is the constant log 2.
+    # source speaker the two logits are equal, so L_id is the constant log 2 (its gradient is
+    # zero up to floating-point rounding, which depends on the kernels).
     model = tiny_agent.model.clone()
     row = model.add_speaker("mean")
-    assert torch.count_nonzero(_id_gradient(model, row)) == 0
+    logits, grad = _id_logits_and_gradient(model, row)
+    assert torch.equal(logits[:, 0], logits[:, 1])
+    assert float(grad.abs().max()) < 1e-6
 
 
 def test_l_id_covers_only_speakers_the_style_encoder_has_learned(tiny_corpus):
@@ -281,7 +284,8 @@ def test_l_id_covers_only_speakers_the_style_encoder_has_learned(tiny_corpus):
     first_d = next(i for i, step in enumerate(history) if "style_encoder" in step)
     assert all("id" in step for step in history[first_d:] if "rec" in step)
     probe = agent.model.clone()
-    assert torch.count_nonzero(_id_gradient(probe, probe.add_speaker("mean"))) > 0
+    logits, grad = _id_logits_and_gradient(probe, probe.add_speaker("mean"))
+    assert not torch.equal(logits[:, 0], logits[:, 1]) and float(grad.abs().max()) > 1e-4
 
     # An adapter's batches hold its speaker alone: P never learns it, so at the default
     # weight (1) L_id never pulls the new speaker towards where no known speaker is.
