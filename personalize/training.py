@@ -669,7 +669,8 @@ class GanLoop:
             terms["adv"] = self.adv_weight * adv
         if batch.modes is not None and self.config.mix_weight > 0:
             terms["mix"] = self.config.mix_weight * mix_loss(out.mode_logits, batch.modes)
-        rows = self.id_rows(batch) if self.config.id_weight > 0 else None
+        # Most strategies' loops never train P on a speaker: no L_id, and no device sync.
+        rows = self.id_rows(batch) if self.config.id_weight > 0 and self.style_known else None
         if rows is not None and bool(rows.any()):
             logits = self.model.style_encoder(out.poses[rows])
             terms["id"] = self.config.id_weight * id_loss(logits, batch.speaker[rows])
