@@ -35,13 +35,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from personalize import Agent, synthetic  # noqa: E402
 from personalize.augment import AudioMasking  # noqa: E402
 from personalize.continual import Task, score_learned  # noqa: E402
-from personalize.training import LoopPlugin  # noqa: E402
+from personalize.training import LoopPlugin, audio_statistics  # noqa: E402
 
 DECODER = ["decoder.0", "decoder.1", "decoder.2", "decoder.3"]
 HEAD = [*DECODER, "output", "cluster"]
@@ -61,6 +62,9 @@ ENCODER_TOO = ["encoder", *AFTER_ENCODER]
 NEW_DEFAULT = {"blocks": AFTER_ENCODER, "shifts": AFTER_ENCODER, "rank": 2}
 """Issue 16's first default (``lora-all-r2``, lr 3e-3), which the later variants change one
 setting of; ``lora-all-r2-lr6`` is the default since the second round."""
+
+LR6_SPEAKER = {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "speaker"}
+"""The adapter's default since issue 11's tenth session (``lr6-speaker-modes``)."""
 
 MILD_MASKS = {"time_masks": 1, "time_width": 10, "freq_masks": 1, "freq_width": 4}
 """One time mask of at most 0.1 s and one band of at most 4 mel bins per window."""
@@ -138,6 +142,16 @@ _VARIANTS: dict[str, dict] = {
     # adapter's speaker never is, every variant here trains without it: this variant and
     # lr6-speaker-modes are then the same adapter
     "lr6-speaker-noid": {**NEW_DEFAULT, "lr": 6e-3, "pose_modes": "speaker", "id_weight": 0.0},
+    # seventeenth session, each on the default (LR6_SPEAKER): the encoder's input normalized
+    # with the new speaker's own per-band audio mean and std (PATS's per-speaker "muvar"
+    # statistics) instead of the source's, set on the learner's private copy of the source
+    "lr6-speaker-audionorm": {**LR6_SPEAKER, "audio_norm": "speaker"},
+    # its learned counterpart: shift deltas on the encoder too (FiLM of its features)
+    "lr6-speaker-enc": {**LR6_SPEAKER, "shifts": ENCODER_TOO},
+    # an L1 term on frame-to-frame velocities (VelocityMatching, a loop plugin), so that a
+    # stroke at the wrong time costs more than a held pose
+    "lr6-speaker-vel1": {**LR6_SPEAKER, "velocity_weight": 1.0},
+    "lr6-speaker-vel3": {**LR6_SPEAKER, "velocity_weight": 3.0},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
@@ -175,6 +189,22 @@ class SpreadMatching(LoopPlugin):
         return {"spread": self.weight * (spread - wanted).abs().mean()}
 
 
+class VelocityMatching(LoopPlugin):
+    """A generator term mean |Δgenerated − Δtrue| over the new speaker's rows, Δ the
+    frame-to-frame difference of the z-normalized poses, times ``weight``."""
+
+    def __init__(self, weight: float):
+        self.weight = weight
+
+    def g_losses(self, loop, batch, output) -> dict:
+        rows = batch.current
+        if batch.target is None or not bool(rows.any()):
+            return {}
+        made, true = output.poses[rows], batch.target[rows]
+        made_v, true_v = made[:, 1:] - made[:, :-1], true[:, 1:] - true[:, :-1]
+        return {"velocity": self.weight * (made_v - true_v).abs().mean()}
+
+
 def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool = False) -> dict:
     """Learn one target from a private copy of ``source`` (or, ``in_place``, into ``source``
     itself: the sequence of a warm-start variant); its held-out scores and costs."""
@@ -184,9 +214,16 @@ def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool =
     settings = dict(settings)
     masks = settings.pop("audio_masking", None)
     spread = settings.pop("spread_weight", None)
+    if settings.pop("audio_norm", "source") == "speaker":
+        mean, std = audio_statistics([subset])
+        agent.model.generator.audio_mean.copy_(torch.from_numpy(mean))
+        agent.model.generator.audio_std.copy_(torch.from_numpy(std))
     plugins = [] if masks is None else [AudioMasking(seed=seed, **masks)]
     if spread is not None:
         plugins.append(SpreadMatching(spread))
+    velocity = settings.pop("velocity_weight", None)
+    if velocity is not None:
+        plugins.append(VelocityMatching(velocity))
     report = agent.learn_speaker(
         target.name, subset, strategy="adapter", seed=seed, holdout=0.0, plugins=plugins,
         **settings,

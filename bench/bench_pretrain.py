@@ -122,6 +122,11 @@ def main(argv: list[str] | None = None) -> int:
         help="add the auxiliary speech-reconstruction term with this weight (SpeechTarget)",
     )  # fmt: skip
     parser.add_argument(
+        "--weight-average", type=float, default=0.0, metavar="DECAY",
+        help="end pretraining on the exponential moving average of the generator's weights "
+        "with this decay per G step (personalize.training.WeightAverage; 0: off)",
+    )  # fmt: skip
+    parser.add_argument(
         "--source-minutes", type=float, default=20.0,
         help="minutes of the source speaker's training data (make_corpus's default: 20); the "
         "targets' data does not depend on it",
@@ -192,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         plugins.append(AudioMasking(seed=args.seed))
     if args.speech_target > 0:
         plugins.append(SpeechTarget(args.speech_target))
+    if args.weight_average > 0:
+        plugins.append(T.WeightAverage(args.weight_average))
     start = time.perf_counter()
     agent = Agent.pretrain(
         train if len(train) > 1 else source.train, preset=args.preset,
@@ -208,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         "lr": args.lr,
         "audio_masking": args.audio_masking,
         "speech_target": args.speech_target,
+        "weight_average": args.weight_average,
         "iterations": result.iterations,
         "train_minutes": source.train.duration / 60,
         "extra_speakers": args.extra_speakers,
