@@ -148,6 +148,7 @@ _VARIANTS: dict[str, dict] = {
     "lr6-speaker-audionorm": {**LR6_SPEAKER, "audio_norm": "speaker"},
     # its learned counterpart: shift deltas on the encoder too (FiLM of its features)
     "lr6-speaker-enc": {**LR6_SPEAKER, "shifts": ENCODER_TOO},
+    "lr6-speaker-enc-audionorm": {**LR6_SPEAKER, "shifts": ENCODER_TOO, "audio_norm": "speaker"},
     # an L1 term on frame-to-frame velocities (VelocityMatching, a loop plugin), so that a
     # stroke at the wrong time costs more than a held pose
     "lr6-speaker-vel1": {**LR6_SPEAKER, "velocity_weight": 1.0},
