@@ -216,6 +216,8 @@ def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool =
     masks = settings.pop("audio_masking", None)
     spread = settings.pop("spread_weight", None)
     if settings.pop("audio_norm", "source") == "speaker":
+        if in_place:  # the statistics would stay with the learner for the next speakers
+            raise ValueError("audio_norm='speaker' needs a private copy of the source")
         mean, std = audio_statistics([subset])
         agent.model.generator.audio_mean.copy_(torch.from_numpy(mean))
         agent.model.generator.audio_std.copy_(torch.from_numpy(std))
