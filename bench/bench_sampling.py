@@ -20,7 +20,12 @@ A third kind trains nothing and samples nothing: ``gain:G`` moves every generate
 poses ``G`` times as far from that window's own mean pose (twelfth session: how much PCK the
 diversity target costs when the spread is simply scaled up).
 
-Variants: ``argmax`` (the default), ``mode:TAU:L``, ``style:SCALE``, ``gain:G``.
+A fourth trains nothing either: ``match:L`` is motion matching (eighteenth session,
+:mod:`personalize.matching`, with ``L``-frame segments): every generated window is snapped to
+the real motion of the speaker's 2 training minutes. Does snapping a blurred generation to
+real gestures buy spread without costing PCK?
+
+Variants: ``argmax`` (the default), ``mode:TAU:L``, ``style:SCALE``, ``gain:G``, ``match:L``.
 
 Usage::
 
@@ -48,6 +53,7 @@ import torch.nn.functional as F
 from personalize import Agent, synthetic
 from personalize.baselines import baseline_scores
 from personalize.evaluation import evaluate_model
+from personalize.matching import MotionLibrary, match_motion
 from personalize.model.generator import Generator
 
 BASELINES = ("median", "retrieval", "source")
@@ -139,6 +145,28 @@ def motion_gain(gain: float) -> Iterator[None]:
         evaluation.generate_for_windows = generate
 
 
+@contextlib.contextmanager
+def motion_matching(agent: Agent, subsets: dict, length: int) -> Iterator[None]:
+    """Inside the block, generated windows are snapped to the speaker's own training motion."""
+    from personalize import evaluation
+
+    generate = evaluation.generate_for_windows
+    libraries = {
+        agent._row(name): MotionLibrary.from_experience(train, length)
+        for name, train in subsets.items()
+    }
+
+    def matched(model, stats, windows, speaker_row, generator=None):
+        poses = generate(model, stats, windows, speaker_row, generator)
+        return match_motion(poses, libraries[speaker_row])
+
+    evaluation.generate_for_windows = matched
+    try:
+        yield
+    finally:
+        evaluation.generate_for_windows = generate
+
+
 def parse_variant(variant: str) -> tuple[str, tuple[float, ...]]:
     """``(kind, values)`` of one variant name, checked before anything is learned.
 
@@ -146,19 +174,32 @@ def parse_variant(variant: str) -> tuple[str, tuple[float, ...]]:
         SystemExit: naming the variant and the accepted forms.
     """
     kind, *values = variant.split(":")
-    counts = {"argmax": 0, "mode": 2, "style": 1, "gain": 1}
+    counts = {"argmax": 0, "mode": 2, "style": 1, "gain": 1, "match": 1}
     try:
         numbers = tuple(float(v) for v in values)
     except ValueError:
         numbers = None
     if kind not in counts or numbers is None or len(numbers) != counts[kind]:
-        raise SystemExit(f"unknown variant {variant!r}: argmax, mode:TAU:L, style:SCALE or gain:G")
+        raise SystemExit(
+            f"unknown variant {variant!r}: argmax, mode:TAU:L, style:SCALE, gain:G or match:L"
+        )
     return kind, numbers
 
 
-def variant_context(agent: Agent, variant: str, seed: int):
-    """The context manager of one variant name (see the module docstring)."""
+def variant_context(agent: Agent, variant: str, seed: int, subsets: dict):
+    """The context manager of one variant name (see the module docstring).
+
+    ``A+B`` applies both, ``A`` first: ``gain:1.1+match:10`` scales the generated motion, then
+    snaps the scaled windows to the speaker's own.
+    """
+    if "+" in variant:
+        stack = contextlib.ExitStack()
+        for part in variant.split("+"):
+            stack.enter_context(variant_context(agent, part, seed, subsets))
+        return stack
     kind, values = parse_variant(variant)
+    if kind == "match":
+        return motion_matching(agent, subsets, int(values[0]))
     if kind == "mode":
         return mode_sampling(values[0], int(values[1]), seed)
     if kind == "style":
@@ -186,8 +227,8 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     variants = args.variants.split(",")
-    for variant in variants:
-        parse_variant(variant)  # a typo fails now, not after minutes of learning
+    for part in (p for variant in variants for p in variant.split("+")):
+        parse_variant(part)  # a typo fails now, not after minutes of learning
 
     corpus = synthetic.make_corpus(seed=0)
     targets = corpus.targets
@@ -209,7 +250,7 @@ def main() -> None:
             base = baseline_scores(subsets[target.name], target.test, agent.stats, source=agent)
             results["baselines"][target.name] = {k: base[k] for k in BASELINES}
         for variant in variants:
-            with variant_context(agent, variant, args.seed), torch.no_grad():
+            with variant_context(agent, variant, args.seed, subsets), torch.no_grad():
                 results[variant] = {t.name: score(agent, t) for t in targets}
 
     names = [t.name for t in targets]

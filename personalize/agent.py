@@ -43,6 +43,7 @@ from personalize.errors import (
 )
 from personalize.evaluation import evaluate_model
 from personalize.inference import generate_sequence
+from personalize.matching import MotionLibrary, match_motion
 from personalize.model import GestureModel
 from personalize.model.adapters import AdaptedGenerator
 from personalize.packs import SpeakerCard, SpeakerPacksMixin, read_pack
@@ -606,6 +607,7 @@ class Agent(SpeakerPacksMixin):
         features: np.ndarray | None = None,
         text: np.ndarray | None = None,
         normalized: bool = False,
+        motion_library: MotionLibrary | None = None,
     ) -> np.ndarray:
         """Generate the speaker's gestures for a piece of speech.
 
@@ -616,6 +618,10 @@ class Agent(SpeakerPacksMixin):
             features: precomputed ``(T_a, 64)`` log_mel_400 features instead of ``audio``.
             text: ``(T, D)`` text features at 15 fps when the model has a text stream.
             normalized: return ``(T, 96)`` z-normalized model vectors instead of poses.
+            motion_library: the speaker's recorded motion
+                (:meth:`personalize.matching.MotionLibrary.from_experience` of their training
+                data): snap the generated motion to it (:func:`personalize.matching.match_motion`,
+                off by default; the agent keeps no speaker's poses).
 
         Returns:
             ``(T, 52, 2)`` poses at 15 fps in pose units (neck at the origin, shoulder 167),
@@ -623,17 +629,26 @@ class Agent(SpeakerPacksMixin):
 
         Raises:
             UnknownSpeakerError, AudioError: on an unknown speaker or unusable audio.
+            ConfigError: a motion library of another speaker.
+            DataError: speech shorter than one motion-matching segment.
         """
         if speaker is None:
             raise ConfigError("generate needs speaker=; known: " + ", ".join(self.registry.names()))
         row = self._row(speaker)
         if (audio is None) == (features is None):
             raise ConfigError("pass exactly one of audio or features")
+        if motion_library is not None and motion_library.speaker not in (None, speaker):
+            raise ConfigError(
+                f"the motion library holds the recordings of {motion_library.speaker!r}, not "
+                f"of {speaker!r}; build it from the training data of {speaker!r}"
+            )
         if features is None:
             features = audio_features(audio, sample_rate)
         poses = generate_sequence(
             self.model, self.stats, features, row, text, self.generator_for(speaker)
         )
+        if motion_library is not None:
+            poses = match_motion(poses, motion_library)
         return self.stats.encode(poses) if normalized else poses
 
     @overload

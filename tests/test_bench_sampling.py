@@ -77,3 +77,21 @@ def test_motion_gain_scales_each_window_about_its_own_mean(sampling):
     np.testing.assert_allclose(scaled.mean(axis=1, keepdims=True), mean)
     np.testing.assert_allclose(scaled - mean, 1.5 * (poses - mean))
     assert sampling.parse_variant("gain:1.2") == ("gain", (1.2,))
+
+
+def test_motion_matching_and_composed_variants_patch_and_restore_generation(sampling, tiny_corpus):
+    from personalize import evaluation
+
+    assert sampling.parse_variant("match:10") == ("match", (10.0,))
+    with pytest.raises(SystemExit, match="unknown variant"):
+        sampling.parse_variant("match")
+    original = evaluation.generate_for_windows
+
+    class FakeAgent:  # the harness asks the agent only for each speaker's style row
+        def _row(self, name):
+            return {"oliver": 3}[name]
+
+    train = tiny_corpus.targets[0].train
+    with sampling.variant_context(FakeAgent(), "gain:1.2+match:8", 0, {"oliver": train}):
+        assert evaluation.generate_for_windows is not original
+    assert evaluation.generate_for_windows is original

@@ -212,6 +212,18 @@ def test_workflow_pretrain_add_speaker_generate_render_evaluate(data_dir, speech
     assert fps == 15 and abs(len(poses) - seconds * 15) <= 1
     assert gif.read_bytes()[:6] == b"GIF89a"
 
+    matched = tmp_path / "out" / "oliver-matched.npz"
+    result = invoke("generate", agent, "--speaker", "oliver", "--audio", speech_wav,
+                    "--out", matched, "--match-motion", data_dir, "--json")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    matching = json.loads(result.stdout)["motion_matching"]
+    assert matching["segment"] == 10 and matching["candidates"] > 0
+    with np.load(matched) as z:
+        assert z["poses"].shape == poses.shape and not np.allclose(z["poses"], poses)
+    plain = invoke("generate", agent, "--speaker", "oliver", "--audio", speech_wav,
+                   "--out", matched, "--json")  # fmt: skip
+    assert json.loads(plain.stdout)["motion_matching"] is None
+
     short = tmp_path / "short.npz"
     np.savez(short, poses=poses[:20], fps=15)
     truth = data_dir / "oliver" / "test" / "clip_000.npz"

@@ -49,6 +49,17 @@ def generate(
             "--render", help="Also render an animation (.gif or .mp4).", rich_help_panel=OUTPUT
         ),
     ] = None,
+    match_motion: Annotated[
+        Path | None,
+        typer.Option(
+            "--match-motion",
+            metavar="DATA",
+            help="Snap the generated motion to the speaker's own recorded motion: the train "
+            "split of their folder in this data folder or PATS root (motion matching, "
+            "docs/usage.md; the agent keeps no speaker's poses).",
+            rich_help_panel=DATA,
+        ),
+    ] = None,
     as_json: Annotated[bool, json_flag("what was written")] = False,
 ) -> None:
     """Generate a speaker's gestures for a speech audio file."""
@@ -67,9 +78,19 @@ def generate(
         raise ConfigError(f"--format {fmt} writes a folder; {str(out_file)!r} is a file")
     size = parse_canvas(canvas)
     agent = load_agent(agent_dir)
+    library = None
+    if match_motion is not None:
+        from personalize.matching import MotionLibrary
+
+        agent.registry.get(speaker)  # an unknown speaker fails before the data is read
+        library = MotionLibrary.from_experience(load_data(match_motion, speaker, "train"))
     with spinner("generating", not as_json):  # checks the speaker, then reads the audio
-        poses = agent.generate(audio, speaker=speaker).astype(np.float32)
+        poses = agent.generate(audio, speaker=speaker, motion_library=library)
+        poses = poses.astype(np.float32)
     write_generated(poses, out_file, fmt, speaker=speaker, canvas=size)
+    matching = None
+    if library is not None:
+        matching = {"segment": library.segment, "candidates": len(library)}
     result = {
         "out": str(out_file),
         "format": fmt,
@@ -77,6 +98,7 @@ def generate(
         "seconds": len(poses) / FPS,
         "fps": FPS,
         "speaker": speaker,
+        "motion_matching": matching,
     }
     if render_file is not None:
         from personalize.render import render_animation

@@ -1,0 +1,107 @@
+"""Motion matching (personalize.matching): hand-computed snaps, blends and refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from personalize.data.poses import MASKED_JOINTS, MODEL_JOINTS, as_flat
+from personalize.errors import ConfigError, DataError, PoseError
+from personalize.matching import MotionLibrary, match_motion
+
+MODEL = list(MODEL_JOINTS)
+
+
+def constant(value: float, frames: int) -> np.ndarray:
+    """``frames`` identical poses whose every coordinate is ``value``."""
+    return np.full((frames, 52, 2), value, dtype=np.float32)
+
+
+def test_the_library_holds_every_stretch_of_every_long_enough_clip():
+    rng = np.random.default_rng(0)
+    clips = [rng.normal(size=(t, 52, 2)).astype(np.float32) for t in (12, 3, 5)]
+    library = MotionLibrary.from_poses(clips, segment=4, speaker="oliver")
+    assert len(library) == (12 - 4 + 1) + 0 + (5 - 4 + 1)  # the 3-frame clip has no stretch
+    assert library.segments.shape == (11, 4, 48, 2) and library.segments.dtype == np.float32
+    np.testing.assert_array_equal(library.segments[2], clips[0][2:6, MODEL])
+    np.testing.assert_array_equal(
+        library.segments[9], clips[2][0:4, MODEL]
+    )  # no cross-clip stretch
+    assert library.speaker == "oliver"
+    flat = MotionLibrary.from_poses([as_flat(clips[0])], segment=4)  # the PATS (T, 104) layout
+    np.testing.assert_allclose(flat.segments, library.segments[:9])
+
+
+def test_a_recorded_stretch_is_returned_as_it_was():
+    rng = np.random.default_rng(1)
+    clip = rng.normal(size=(40, 52, 2)).astype(np.float32)
+    library = MotionLibrary.from_poses([clip], segment=6)
+    generated = clip[7:30].copy()
+    generated[:, list(MASKED_JOINTS)] = 0.0  # the generator's neck, nose and eyes
+    out = match_motion(generated, library)
+    np.testing.assert_allclose(out[:, MODEL], clip[7:30, MODEL], rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(out[:, list(MASKED_JOINTS)], 0.0)  # kept as given
+
+
+def test_overlapping_matches_blend_under_hann_weights():
+    # Two recordings, one still at 0 and one still at 1; segments of 4 frames at a hop of 2.
+    library = MotionLibrary.from_poses([constant(0.0, 4), constant(1.0, 4)], segment=4)
+    generated = np.concatenate([constant(0.1, 3), constant(0.9, 3)])  # 6 frames
+    out = match_motion(generated, library)[:, MODEL, 0]
+    # segment 0 (frames 0-3: 0.1, 0.1, 0.1, 0.9) snaps to the 0s, segment 1 (frames 2-5) to the
+    # 1s. Weights sin^2(pi k / 5), k = 1..4: 0.3455, 0.9045, 0.9045, 0.3455. Frame 2 takes
+    # segment 0's third weight and segment 1's first: (0.9045 * 0 + 0.3455 * 1) / 1.25.
+    w1, w2 = np.sin(np.pi / 5) ** 2, np.sin(2 * np.pi / 5) ** 2
+    expected = [0.0, 0.0, w1 / (w1 + w2), w2 / (w1 + w2), 1.0, 1.0]
+    np.testing.assert_allclose(out, np.repeat(np.array(expected)[:, None], 48, axis=1), atol=1e-6)
+    assert expected[2] == pytest.approx(0.2764, abs=1e-4)
+
+
+def test_the_last_segment_is_aligned_to_the_end():
+    library = MotionLibrary.from_poses([constant(0.0, 4), constant(1.0, 4)], segment=4)
+    generated = np.concatenate([constant(0.0, 4), constant(1.0, 3)])  # 7 frames: starts 0, 2, 3
+    out = match_motion(generated, library)[:, MODEL, 0]
+    assert out[-1] == pytest.approx(1.0) and out[0] == pytest.approx(0.0)
+
+
+def test_a_batch_is_matched_window_by_window():
+    rng = np.random.default_rng(2)
+    library = MotionLibrary.from_poses([rng.normal(size=(50, 52, 2))], segment=8)
+    batch = rng.normal(size=(3, 20, 52, 2)).astype(np.float32)
+    out = match_motion(batch, library)
+    assert out.shape == batch.shape and out.dtype == np.float32
+    for i in range(3):
+        np.testing.assert_array_equal(out[i], match_motion(batch[i], library))
+
+
+def test_bad_input_is_refused_with_a_message_naming_it():
+    rng = np.random.default_rng(3)
+    with pytest.raises(ConfigError, match="segment must be an integer >= 2"):
+        MotionLibrary.from_poses([rng.normal(size=(20, 52, 2))], segment=1)
+    with pytest.raises(DataError, match="at least 10 frames; the longest of 2 has 6"):
+        MotionLibrary.from_poses([rng.normal(size=(6, 52, 2)), rng.normal(size=(4, 52, 2))])
+    nan = rng.normal(size=(20, 52, 2))
+    nan[5, 3] = np.nan
+    with pytest.raises(PoseError, match="NaN"):
+        MotionLibrary.from_poses([nan])
+    library = MotionLibrary.from_poses([rng.normal(size=(20, 52, 2))], segment=8)
+    with pytest.raises(DataError, match="needs at least 8 frames, got 5"):
+        match_motion(rng.normal(size=(5, 52, 2)), library)
+    with pytest.raises(PoseError, match="NaN"):
+        match_motion(nan, library)
+    with pytest.raises(PoseError, match="shape"):
+        match_motion(rng.normal(size=(20, 51, 2)), library)
+
+
+def test_generate_snaps_to_the_library_and_refuses_another_speakers(tiny_agent, tiny_corpus):
+    features = tiny_corpus.source.test.clips[0].audio
+    own = MotionLibrary.from_experience(tiny_corpus.source.train, segment=6)
+    assert own.speaker == "lec_cosmic"
+    plain = tiny_agent.generate(features=features, speaker="lec_cosmic")
+    snapped = tiny_agent.generate(features=features, speaker="lec_cosmic", motion_library=own)
+    np.testing.assert_array_equal(snapped, match_motion(plain, own))
+    assert not np.allclose(snapped, plain)
+    target = tiny_corpus.targets[0]
+    theirs = MotionLibrary.from_experience(target.train, segment=6)
+    with pytest.raises(ConfigError, match=f"recordings of '{target.name}', not of 'lec_cosmic'"):
+        tiny_agent.generate(features=features, speaker="lec_cosmic", motion_library=theirs)
