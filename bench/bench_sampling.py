@@ -33,8 +33,16 @@ Usage::
         [--strategy adapter] [--save-agent DIR] [--variants argmax,mode:1:16,style:1] \
         [--json out.json]
     OMP_NUM_THREADS=1 python bench/bench_sampling.py --agent DIR [--variants ...]
+    python bench/bench_sampling.py --summarize seed0.json seed1.json seed2.json [--corpus check]
 
-The source or agent folder is copied first; it is never changed. Synthetic corpus only.
+``--summarize`` prints the mean over the given runs (one per seed) of every variant and
+baseline: PCK with its spread over the seeds, issue 11's per-speaker targets (PCK margin over
+max(median, retrieval), diversity ratio, grounding gap, BC against the truth's) with how many
+of the four speakers meet each, FID and the W1 distances of speed and acceleration.
+
+The source or agent folder is copied first; it is never changed. ``--corpus check`` uses the
+check corpus of real speakers' statistics (``bench/check_corpus.py``) instead of the default
+synthetic one; its source is ``bench_pretrain.py --corpus check``'s.
 """
 
 from __future__ import annotations
@@ -215,22 +223,77 @@ def score(agent: Agent, target) -> dict[str, float]:
     return evaluate_model(agent.model, agent.stats, target.test, row, generator)
 
 
+def load_corpus(name: str):
+    """The default synthetic corpus, or the check corpus of real speakers' statistics."""
+    if name == "check":
+        from check_corpus import make_check_corpus
+
+        return make_check_corpus(0)
+    return synthetic.make_corpus(seed=0)
+
+
+def summarize(paths: list[Path], corpus) -> None:
+    """Print the seeds' mean of every variant of the runs in ``paths`` (see the docstring)."""
+    import numpy as np
+
+    from personalize.evaluation import truth_scores
+
+    runs = [json.loads(p.read_text()) for p in paths]
+    names = [t.name for t in corpus.targets]
+    truth_bc = np.array([truth_scores(t.test)["bc"] for t in corpus.targets])
+
+    def per_seed(variant: str, key: str) -> np.ndarray:  # (seeds, speakers)
+        if variant in BASELINES:
+            return np.array([[r["baselines"][n][variant][key] for n in names] for r in runs])
+        return np.array([[r[variant][n][key] for n in names] for r in runs])
+
+    def cells(values, fmt: str) -> str:
+        return " / ".join(format(v, fmt) for v in values)
+
+    reference = np.maximum(per_seed("median", "pck"), per_seed("retrieval", "pck"))
+    print(f"{len(runs)} runs; per speaker {' / '.join(names)}; truth's BC {cells(truth_bc, '.3f')}")
+    variants = [k for k in runs[0] if k != "baselines"]
+    for variant in [*variants, *BASELINES]:
+        pck = per_seed(variant, "pck")
+        over_seeds, per_speaker = pck.mean(axis=1).std(), cells(pck.mean(0), ".3f")
+        line = f"{variant:18s} PCK {pck.mean():.3f} ± {over_seeds:.3f} [{per_speaker}]"
+        if variant not in BASELINES:
+            margin = (pck - reference).mean(0)
+            spread = per_seed(variant, "diversity").mean(0)
+            gap = per_seed(variant, "grounding_pck").mean(0)
+            bc = (per_seed(variant, "bc").mean(0) / truth_bc - 1) * 100
+            line += (
+                f" | margin [{cells(margin, '+.3f')}] {(margin >= 0.03).sum()}/4"
+                f" | diversity [{cells(spread, '.2f')}] {(spread >= 0.85).sum()}/4"
+                f" | grounding [{cells(gap, '.3f')}] {(gap >= 0.05).sum()}/4"
+                f" | BC vs truth [{cells(bc, '+.1f')} %] {(np.abs(bc) <= 10).sum()}/4"
+            )
+        fid, speed, accel = (per_seed(variant, k).mean() for k in ("fid", "w1_speed", "w1_accel"))
+        line += f" | FID {fid:.1f} | W1 speed {speed:.0f} | W1 accel {accel:.0f}"
+        print(line)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--source", type=Path, help="a saved source agent: learn the targets")
     where.add_argument("--agent", type=Path, help="a saved agent that knows the targets")
+    where.add_argument("--summarize", type=Path, nargs="+", help="runs' --json files")
+    parser.add_argument("--corpus", choices=("synthetic", "check"), default="synthetic")
     parser.add_argument("--strategy", default="adapter")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--variants", default=DEFAULT_VARIANTS)
     parser.add_argument("--save-agent", type=Path, help="keep the learned agent here")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
+    if args.summarize:
+        summarize(args.summarize, load_corpus(args.corpus))
+        return
     variants = args.variants.split(",")
     for part in (p for variant in variants for p in variant.split("+")):
         parse_variant(part)  # a typo fails now, not after minutes of learning
 
-    corpus = synthetic.make_corpus(seed=0)
+    corpus = load_corpus(args.corpus)
     targets = corpus.targets
     subsets = {t.name: t.train.subset(minutes=2, seed=args.seed) for t in targets}
     with tempfile.TemporaryDirectory() as tmp:
@@ -255,7 +318,7 @@ def main() -> None:
 
     names = [t.name for t in targets]
     learned = args.strategy if args.source else f"agent {args.agent}"
-    print(f"{learned}, seed {args.seed}; per speaker {' / '.join(names)}")
+    print(f"{learned}, {args.corpus} corpus, seed {args.seed}; per speaker {' / '.join(names)}")
 
     def cells(scores: dict, key: str, digits: int) -> str:
         return " / ".join(f"{scores[n][key]:.{digits}f}" for n in names)
