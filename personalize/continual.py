@@ -101,15 +101,22 @@ def r_matrices(
 
 
 def score_learned(
-    agent: Agent, learned: Sequence[Task], m: int, metrics: Sequence[str] = R_METRICS
+    agent: Agent,
+    learned: Sequence[Task],
+    m: int,
+    metrics: Sequence[str] = R_METRICS,
+    motion_segment: int | None = None,
 ) -> tuple[dict[str, list[float]], dict[str, np.ndarray]]:
     """One row of every R matrix (NaN past the learned speakers) and the generated poses.
 
     Each speaker is scored as :meth:`Agent.evaluate` scores it (its style row, through its
-    adapter when it has one), on the non-overlapping windows of its test data.
+    adapter when it has one), on the non-overlapping windows of its test data; with
+    ``motion_segment``, after motion matching with segments of that many frames against the
+    speaker's own training data (:mod:`personalize.matching`).
     """
     from personalize.evaluation import evaluation_windows, score_windows
     from personalize.inference import generate_for_windows
+    from personalize.matching import MotionLibrary, match_motion
 
     row = {k: [float("nan")] * m for k in metrics}
     poses = {}
@@ -118,6 +125,8 @@ def score_learned(
         generator = agent.generator_for(task.name)  # adapter speakers: through their adapter
         windows = evaluation_windows(task.test)
         pred = generate_for_windows(agent.model, agent.stats, windows, spk_row, generator)
+        if motion_segment is not None:
+            pred = match_motion(pred, MotionLibrary.from_experience(task.train, motion_segment))
         scores = score_windows(pred, windows, agent.stats)  # what evaluate_model returns
         for k in metrics:
             row[k][j] = float(scores[k])
@@ -146,6 +155,7 @@ def continual_run(
     label: Callable[[int, Task], str] | None = None,
     status: Callable[[str], AbstractContextManager] | None = None,
     on_step: Callable[[Step], None] | None = None,
+    motion_segment: int | None = None,
 ) -> ContinualResult:
     """Learn ``tasks`` in order and score every learned speaker after each experience.
 
@@ -162,6 +172,8 @@ def continual_run(
         label: progress label of experience ``i`` (None: no progress bar).
         status: a context manager factory shown while scoring (e.g. a console spinner).
         on_step: called after every experience (to record or print it).
+        motion_segment: score after motion matching with segments of this many frames
+            (:func:`score_learned`; None: the generator's own poses, the published protocol).
 
     Returns:
         The R rows (``done`` then the new ones) and the steps run now.
@@ -183,7 +195,7 @@ def continual_run(
                 **settings,
             )
         with status("scoring held-out data") if status is not None else contextlib.nullcontext():
-            row, poses = score_learned(agent, tasks[: i + 1], m)
+            row, poses = score_learned(agent, tasks[: i + 1], m, motion_segment=motion_segment)
             step = Step(i, task, report, row, poses)
             if baselines:
                 step.baselines = baseline_scores(task.train, task.test, agent.stats, source=agent)

@@ -160,6 +160,27 @@ def test_runs_saved_before_the_holdout_setting_resume_only_with_its_old_value(tm
         run_benchmark(BenchmarkConfig(**{**SMALL, "holdout": 0.2}), tmp_path, finished_only=True)
 
 
+def test_motion_matching_changes_the_scores_and_not_the_training(small_run, tmp_path):
+    out, result = small_run
+    config = BenchmarkConfig(**{**SMALL, "strategies": ["finetune"], "match_motion": 8})
+    matched = run_benchmark(config, tmp_path)
+    plain = next(c for c in result["cells"] if c["strategy"] == "finetune")
+    cell = matched["cells"][0]
+    plain_steps = json.loads((out / "cells" / "finetune" / "seed0" / "steps.json").read_text())
+    steps = json.loads((tmp_path / "cells" / "finetune" / "seed0" / "steps.json").read_text())
+    assert [s["losses"] for s in steps] == [s["losses"] for s in plain_steps]  # same training
+    assert not _same(cell["R"]["pck"], plain["R"]["pck"])  # other poses scored
+    assert "scored after motion matching (8-frame segments" in (tmp_path / "report.md").read_text()
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["match_motion"] == 8
+    del saved["match_motion"]  # a run made before the setting existed: matching was off
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="another configuration"):
+        run_benchmark(config, tmp_path, finished_only=True)
+    with pytest.raises(ValueError, match="greater than or equal to 2"):
+        BenchmarkConfig(match_motion=1)
+
+
 def test_cells_run_in_parallel_workers_give_the_same_records(small_run, tmp_path):
     import shutil
 

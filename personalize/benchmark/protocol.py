@@ -116,6 +116,12 @@ class BenchmarkConfig(BaseModel):
     Runs made before this setting existed used 0.2."""
     strategy_settings: dict[str, dict] = Field(default_factory=dict)
     """Per-strategy settings, e.g. ``{"replay": {"capacity": 56}}``."""
+    match_motion: int | None = Field(None, ge=2)
+    """Score every speaker after motion matching with segments of this many frames against
+    its own training subset (:mod:`personalize.matching`; None: the generator's own poses,
+    the published protocol). Training is unchanged, but the scored poses are then made of
+    each speaker's recorded 2 minutes: a strategy that keeps no data is no longer data-free
+    at generation."""
 
 
 @dataclass
@@ -350,6 +356,7 @@ def run_cell(
         done=[s["row"] for s in steps],
         label=label if progress else None,
         on_step=record,
+        motion_segment=config.match_motion,
     )
     return _finish_cell(strategy, seed, data, steps, done, agent_dir)
 
@@ -401,6 +408,7 @@ def _shared(config: dict) -> dict:
     """The part of a run's configuration that every cell depends on."""
     shared = {k: v for k, v in config.items() if k not in ("strategies", "seeds")}
     shared.setdefault("holdout", 0.2)  # saved before the setting existed: learn_speaker's default
+    shared.setdefault("match_motion", None)  # saved before the setting existed: off
     return shared
 
 

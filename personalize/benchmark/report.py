@@ -201,6 +201,13 @@ def write_report(result: dict, out: str | Path, data=None) -> Path:
               "baselines": result.get("baselines") or []}  # fmt: skip
     (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
     seeds = result["config"]["seeds"]
+    segment = result["config"].get("match_motion")
+    matching = (
+        f" Every speaker is scored after motion matching ({segment}-frame segments against its "
+        "own training subset, `personalize.matching`): not the published protocol."
+        if segment
+        else ""
+    )
     md = [
         "# Continual personalization benchmark",
         "",
@@ -212,7 +219,7 @@ def write_report(result: dict, out: str | Path, data=None) -> Path:
         "speaker from each seed's training subset and averaged over the targets: *median* "
         "(its median training pose in every frame), *retrieval* (the poses of the training "
         "window nearest in speech), *source* (the pretrained model, unadapted), *truth* (the "
-        "real poses' BC and grounding gaps). Blank cells: not recorded by the run.",
+        "real poses' BC and grounding gaps). Blank cells: not recorded by the run." + matching,
         "",
         markdown_table(summary, minutes, baselines),
         "",

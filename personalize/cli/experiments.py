@@ -183,6 +183,17 @@ def benchmark(
             rich_help_panel=DATA,
         ),
     ] = None,
+    match_motion: Annotated[
+        int | None,
+        typer.Option(
+            "--match-motion",
+            metavar="FRAMES",
+            min=2,
+            help="Score after motion matching with segments of FRAMES frames against each "
+            "speaker's own training subset (personalize.matching; off: the published protocol).",
+            rich_help_panel=OUTPUT,
+        ),
+    ] = None,
     finished_only: Annotated[
         bool,
         typer.Option(
@@ -214,6 +225,7 @@ def benchmark(
         "source": source,
         "targets": split_names(targets, "--targets"),
         "holdout": holdout,
+        "match_motion": match_motion,
     }
     if source_minutes is not None:
         if data is not None:
