@@ -4,7 +4,9 @@ For each preset, builds an agent (weights untrained: speed does not depend on th
 writes 60 s of synthetic speech to a 16 kHz WAV file, and times ``agent.generate(path, ...)``:
 reading the file, the log-mel features, the generator over half-overlapping 64-frame windows
 and the cross-fade. Reports the median of ``--runs`` timed runs after ``--warmup`` runs, the
-x-real-time factor (audio seconds per wall second) and a breakdown (features vs model).
+x-real-time factor (audio seconds per wall second) and a breakdown (features vs model), and
+the time that motion matching adds (:func:`personalize.matching.match_motion` of the 60 s of
+poses against a library of 2 minutes of the speaker's motion, the default 10-frame segment).
 
     python bench/bench_inference.py                      # cpu and paper presets
     python bench/bench_inference.py --presets cpu --runs 20 --json out.json
@@ -31,6 +33,7 @@ from personalize import Agent, synthetic
 from personalize.data.audio import SAMPLE_RATE, audio_features
 from personalize.data.poses import PoseStats
 from personalize.inference import generate_sequence
+from personalize.matching import MotionLibrary, match_motion
 from personalize.model import GestureModel, preset_config
 from personalize.registry import Registry, SpeakerRecord
 
@@ -76,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         wav = Path(tmp) / "speech.wav"
         sf.write(wav, clip.wave, SAMPLE_RATE, subtype="PCM_16")
         feats = audio_features(wav)
+        recorded = synthetic.synthesize_clip(style, 120.0, seed=1, name="bench")
+        library = MotionLibrary.from_poses([recorded.poses])
         for preset in [p.strip() for p in args.presets.split(",") if p.strip()]:
             agent = build_agent(preset, clip, args.device)
             total = median_time(
@@ -87,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.runs, args.warmup,
             )  # fmt: skip
             poses = agent.generate(wav, speaker="bench")
+            matching = median_time(lambda p=poses: match_motion(p, library), args.runs, args.warmup)
             row = {
                 "preset": preset,
                 "audio_seconds": args.seconds,
@@ -95,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                 "x_real_time": args.seconds / total,
                 "features_seconds": features,
                 "model_seconds": model,
+                "matching_seconds": matching,
+                "matching_candidates": len(library),
                 "generator_parameters": sum(p.numel() for p in agent.model.generator.parameters()),
                 "runs": args.runs,
                 "device": args.device,
@@ -104,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{preset:>6}: {total:.3f} s for {args.seconds:.0f} s of audio "
                 f"({row['x_real_time']:.0f}x real time; features {features:.3f} s, "
-                f"model {model:.3f} s; {len(poses)} frames; median of {args.runs})"
+                f"model {model:.3f} s; {len(poses)} frames; median of {args.runs}); "
+                f"motion matching adds {matching:.3f} s ({len(library)} candidate stretches)"
             )
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
