@@ -14,10 +14,12 @@ output is made only of the speaker's recorded poses (and blends of neighbouring 
 can only be as good as the recordings given: pass the speaker's *training* data, never the
 data it is scored on.
 
-Measured (``bench/bench_sampling.py``, ``docs/results.md``, "Motion matching"): on the synthetic
-corpus's adapters it spreads the wrists by about 0.05 of the truth's spread and lowers FID, for
-about 0.002 PCK. It is off by default: the agent keeps no speaker's poses, so the caller passes
-the recordings (:meth:`MotionLibrary.from_experience`).
+Measured (``bench/bench_sampling.py``, ``docs/results.md``, "Motion matching", 3 seeds): on
+the synthetic corpus it spreads an adapter's wrists by about 0.05 of the truth's spread and
+lowers FID (11.4 to 9.1) for 0.003 PCK, and raises cdiffgan's PCK (0.530 to 0.539). It is off
+by default: the agent keeps no speaker's poses, so the caller passes the recordings
+(:meth:`MotionLibrary.from_experience`). Offline generation only: live streaming
+(:mod:`personalize.streaming`) and the server do not match.
 """
 
 from __future__ import annotations
