@@ -18,8 +18,9 @@ Measured (``bench/bench_sampling.py``, ``docs/results.md``, "Motion matching", 3
 the synthetic corpus it spreads an adapter's wrists by about 0.05 of the truth's spread and
 lowers FID (11.4 to 9.1) for 0.003 PCK, and raises cdiffgan's PCK (0.530 to 0.539). It is off
 by default: the agent keeps no speaker's poses, so the caller passes the recordings
-(:meth:`MotionLibrary.from_experience`). Offline generation only: live streaming
-(:mod:`personalize.streaming`) and the server do not match.
+(:meth:`MotionLibrary.from_experience`). Offline generation only: the server's
+``POST /generate`` matches (``personalize serve --match-motion DATA``); live streaming
+(:mod:`personalize.streaming`) does not.
 """
 
 from __future__ import annotations

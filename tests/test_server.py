@@ -187,3 +187,58 @@ def test_serve_command_refuses_a_public_host_without_token(tiny_agent_dir):
     result = CliRunner().invoke(app, [str(tiny_agent_dir), "--host", "0.0.0.0"])
     assert result.exit_code != 0
     assert "--token" in str(result.exception) + result.output
+
+
+@pytest.fixture(scope="module")
+def source_data(tiny_corpus, tmp_path_factory):
+    """The tiny corpus written as a data folder (the served speaker's train split in it)."""
+    from personalize import synthetic
+
+    return synthetic.write_corpus(tiny_corpus, tmp_path_factory.mktemp("serve-data") / "data")
+
+
+def test_generate_matches_motion_when_given_the_speakers_library(agent, speaker, speech,
+                                                                  tiny_corpus):  # fmt: skip
+    from personalize.matching import MotionLibrary
+
+    library = MotionLibrary.from_experience(tiny_corpus.source.train)
+    assert library.speaker == speaker
+    with TestClient(create_app(agent, motion_libraries={speaker: library})) as c:
+        assert c.get("/speakers").json()[0]["motion_matching"] is True
+        files = {"file": ("talk.wav", _wav(speech), "audio/wav")}
+        body = c.post("/generate", files=files, data={"speaker": speaker}).json()
+    matched = agent.generate(speech, speaker, sample_rate=SAMPLE_RATE, motion_library=library)
+    plain = agent.generate(speech, speaker, sample_rate=SAMPLE_RATE)
+    assert body["motion_matching"] == {"segment": library.segment, "candidates": len(library)}
+    assert np.abs(np.array(body["poses"]) - matched).max() < 0.01
+    assert np.abs(matched - plain).max() > 1.0  # matching changed the output
+
+
+def test_unmatched_generate_says_so(client, speaker, speech):
+    files = {"file": ("talk.wav", _wav(speech), "audio/wav")}
+    body = client.post("/generate", files=files, data={"speaker": speaker}).json()
+    assert body["motion_matching"] is None
+    assert client.get("/speakers").json()[0]["motion_matching"] is False
+
+
+def test_motion_libraries_of_unknown_or_other_speakers_are_refused(agent, speaker, tiny_corpus):
+    from personalize.errors import ConfigError
+    from personalize.matching import MotionLibrary
+
+    other = tiny_corpus.targets[0]
+    library = MotionLibrary.from_experience(other.train)
+    with pytest.raises(ConfigError, match="a speaker the agent lacks"):
+        create_app(agent, motion_libraries={other.name: library})
+    with pytest.raises(ConfigError, match=f"holds the recordings of '{other.name}'"):
+        create_app(agent, motion_libraries={speaker: library})
+
+
+def test_serve_match_motion_loads_each_speakers_train_split(agent, speaker, source_data,
+                                                            tmp_path):  # fmt: skip
+    from personalize.cli.serve import motion_libraries
+    from personalize.errors import ConfigError
+
+    libraries = motion_libraries(agent, source_data)
+    assert list(libraries) == [speaker] and libraries[speaker].speaker == speaker
+    with pytest.raises(ConfigError, match="holds the train data of none"):
+        motion_libraries(agent, tmp_path)

@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import ipaddress
 import socket
-from typing import Annotated
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from personalize.cli.inputs import load_agent
 from personalize.cli.options import AgentDir
+from personalize.cli.output import note
 from personalize.errors import ConfigError
+
+if TYPE_CHECKING:
+    from personalize.matching import MotionLibrary
 
 LIMITS = "Limits"
 
@@ -28,6 +33,38 @@ def is_loopback(host: str) -> bool:
             )
         except OSError:
             return False
+
+
+def motion_libraries(agent, data: Path) -> dict[str, MotionLibrary]:
+    """A motion library for every served speaker whose train split is in ``data``.
+
+    Speakers without one are served unmatched, with a note; none at all is an error, since
+    the operator asked for matching.
+
+    Raises:
+        ConfigError: no served speaker has a train split in ``data``.
+    """
+    from personalize.data.layout import find_split
+    from personalize.errors import UnknownSpeakerError
+    from personalize.matching import MotionLibrary
+
+    libraries = {}
+    for speaker in agent.speakers:
+        try:
+            train = find_split(data, speaker.name, "train")
+        except UnknownSpeakerError:
+            train = None
+        if train is None:
+            note(f"{speaker.name!r} is served unmatched: no {speaker.name}/train in {str(data)!r}")
+        else:
+            libraries[speaker.name] = MotionLibrary.from_experience(train)
+    if not libraries:
+        names = ", ".join(s.name for s in agent.speakers)
+        raise ConfigError(
+            f"--match-motion {str(data)!r} holds the train data of none of the agent's "
+            f"speakers ({names})"
+        )
+    return libraries
 
 
 def serve(
@@ -61,6 +98,16 @@ def serve(
             min=0.1, help="Longest live stream (minutes of audio).", rich_help_panel=LIMITS
         ),
     ] = 60.0,
+    match_motion: Annotated[
+        Path | None,
+        typer.Option(
+            "--match-motion",
+            metavar="DATA",
+            help="POST /generate snaps each speaker's motion to their own recordings: the train "
+            "split of their folder in this data folder or PATS root (docs/usage.md; the live "
+            "stream is not matched).",
+        ),
+    ] = None,
 ) -> None:
     """Serve an agent's speakers live: a web page, a WebSocket stream and HTTP generation."""
     try:
@@ -80,7 +127,9 @@ def serve(
         max_upload_bytes=max_upload_mb * 1024 * 1024,
         max_stream_seconds=max_stream_minutes * 60,
     )
-    app = create_app(load_agent(agent_dir), token=token, limits=limits)
+    agent = load_agent(agent_dir)
+    libraries = motion_libraries(agent, match_motion) if match_motion is not None else None
+    app = create_app(agent, token=token, limits=limits, motion_libraries=libraries)
     where = f"http://{host}:{port}/" + (f"?token={token}" if token else "")
     typer.echo(f"serving {agent_dir} on {where} (Ctrl-C stops)", err=True)
     uvicorn.run(

@@ -6,7 +6,9 @@ Endpoints:
   the skeleton gesture in sync with the audio, latency shown);
 - ``GET /info``: fps, the live lookahead, the limits, the skeleton;
 - ``GET /speakers``: the agent's speakers;
-- ``POST /generate``: an uploaded audio file → poses as JSON or a ``.npz``;
+- ``POST /generate``: an uploaded audio file → poses as JSON or a ``.npz``, snapped to the
+  speaker's own recorded motion when the app was given a motion library for the speaker
+  (:mod:`personalize.matching`; the live stream does not match);
 - ``WS /ws/stream``: the live protocol of :mod:`personalize.server.protocol`.
 
 When the app has a token, every endpoint but the page needs it, as ``?token=`` or an
@@ -24,6 +26,7 @@ import json
 import logging
 import tempfile
 import time
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -32,6 +35,7 @@ import numpy as np
 
 from personalize.data.poses import FPS, PARENTS, save_poses_file
 from personalize.errors import ConfigError, PersonalizeError, UnknownSpeakerError
+from personalize.matching import MotionLibrary
 from personalize.server.protocol import (
     CLOSE_BUSY,
     CLOSE_POLICY,
@@ -54,16 +58,27 @@ def _page() -> str:
     return resources.files("personalize.server").joinpath("static/index.html").read_text("utf-8")
 
 
-def create_app(agent: Any, *, token: str | None = None, limits: Limits | None = None):
+def create_app(
+    agent: Any,
+    *,
+    token: str | None = None,
+    limits: Limits | None = None,
+    motion_libraries: Mapping[str, MotionLibrary] | None = None,
+):
     """Build the FastAPI app serving ``agent`` (an :class:`~personalize.Agent`).
 
     Args:
         agent: the agent whose speakers are served (read-only: nothing is learned).
         token: when set, required by every endpoint but the page.
         limits: message, upload, stream-count and stream-length caps.
+        motion_libraries: per speaker, the recordings that ``POST /generate`` snaps the
+            generated motion to (:func:`personalize.matching.match_motion`); speakers without
+            one get the generator's output.
 
     Raises:
-        ConfigError: if FastAPI is not installed (``pip install personalize[serve]``).
+        ConfigError: if FastAPI is not installed (``pip install personalize[serve]``), or a
+            motion library names a speaker the agent does not have, or holds another
+            speaker's recordings.
     """
     try:
         from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile, WebSocket
@@ -74,6 +89,14 @@ def create_app(agent: Any, *, token: str | None = None, limits: Limits | None = 
         raise ConfigError("the server needs its extra: pip install 'personalize[serve]'") from exc
 
     limits = limits or Limits()
+    libraries = dict(motion_libraries or {})
+    for name, library in libraries.items():
+        if name not in agent.registry:
+            raise ConfigError(f"a motion library is given for {name!r}, a speaker the agent lacks")
+        if library.speaker not in (None, name):
+            raise ConfigError(
+                f"the motion library given for {name!r} holds the recordings of {library.speaker!r}"
+            )
     app = FastAPI(title="personalize live avatars", version=str(PROTOCOL_VERSION))
     app.state.agent, app.state.limits, app.state.streams = agent, limits, 0
     # Warm up: the first generator calls of a process are slow (allocations, kernel choice);
@@ -101,6 +124,7 @@ def create_app(agent: Any, *, token: str | None = None, limits: Limits | None = 
                 "strategy": s.strategy,
                 "adapter": s.name in agent.adapters,
                 "data_seconds": s.data_seconds,
+                "motion_matching": s.name in libraries,
             }
             for s in agent.speakers
         ]
@@ -139,6 +163,7 @@ def create_app(agent: Any, *, token: str | None = None, limits: Limits | None = 
             raise HTTPException(422, f"format must be json or npz, got {format!r}")
         if speaker not in agent.registry:
             raise HTTPException(404, f"unknown speaker {speaker!r}; GET /speakers lists them")
+        library = libraries.get(speaker)
         suffix = Path(file.filename or "audio.wav").suffix.lower() or ".wav"
         if suffix not in UPLOAD_SUFFIXES:
             raise HTTPException(415, f"unsupported file type {suffix!r}; use wav, flac, ogg or mp3")
@@ -152,7 +177,9 @@ def create_app(agent: Any, *, token: str | None = None, limits: Limits | None = 
                         raise HTTPException(413, f"upload over {limits.max_upload_bytes} bytes")
                     out.write(chunk)
             try:
-                poses = await run_in_threadpool(agent.generate, path, speaker)
+                poses = await run_in_threadpool(
+                    agent.generate, path, speaker, motion_library=library
+                )
             except PersonalizeError as exc:
                 raise HTTPException(422, str(exc)) from None
             if format == "npz":
@@ -164,6 +191,8 @@ def create_app(agent: Any, *, token: str | None = None, limits: Limits | None = 
                 )
         return JSONResponse(
             {"speaker": speaker, "fps": FPS, "frames": len(poses),
+             "motion_matching": None if library is None else
+                 {"segment": library.segment, "candidates": len(library)},
              "poses": np.round(poses.astype(np.float64), 2).tolist()}
         )  # fmt: skip
 
