@@ -45,11 +45,15 @@ PCK_XFAIL = {
         "MineGAN has no paired loss (no L_rec by definition) and D scores pose velocities, so "
         "nothing pulls the rest pose to the new speaker: measured on the tiny corpus (60 its, "
         "batch 16, lr 1e-2) PCK 0.191 for the source -> 0.152, 0.181, 0.134 with seeds 0, 1, "
-        "2, and FID, W1 speed and W1 accel do not improve consistently either"
+        "2, and FID, W1 speed and W1 accel do not improve consistently either; on an AVX-512 "
+        "CPU the same runs give 0.195 -> 0.200, 0.197, 0.173: PCK only wanders around the "
+        "source's, and which side a seed lands on is float rounding"
     ),
 }
-"""Strategies known to fail the PCK check, as strict xfails: should one start to pass, the
-run fails and the entry must go (the expectation is stale, e.g. after a fix)."""
+"""Strategies whose PCK the check cannot decide: their learning must still run without error
+(any exception but the assertion fails the test), and whether PCK ends above the source's is
+not asserted, since it changes with the CPU's float rounding (a strict xfail failed on an
+AVX-512 machine, nineteenth session)."""
 
 
 class FlagHooks(LoopPlugin):
@@ -197,7 +201,9 @@ def source_pck(tiny_agent_session, tiny_corpus):
 
 def _pck_cases() -> list:
     return [
-        pytest.param(n, marks=pytest.mark.xfail(reason=PCK_XFAIL[n], strict=True))
+        pytest.param(
+            n, marks=pytest.mark.xfail(reason=PCK_XFAIL[n], raises=AssertionError, strict=False)
+        )
         if n in PCK_XFAIL
         else n
         for n in BUILTINS

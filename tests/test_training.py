@@ -163,10 +163,15 @@ def test_pretraining_gives_the_pinned_model_and_leaves_the_global_rng_alone():
     pinned = PINNED_PRETRAIN
     assert got["rng_untouched"], "pretrain moved the global RNG"
     assert got["d_steps"] == pinned["d_steps"]
-    assert got["losses"] == pytest.approx(pinned["losses"], rel=1e-5)
-    assert got["abs_sum"] == pytest.approx(pinned["abs_sum"], rel=1e-7)
-    assert got["output_sum"] == pytest.approx(pinned["output_sum"], rel=1e-5)
-    assert got["score_sum"] == pytest.approx(pinned["score_sum"], rel=1e-5)
+    # The tolerances absorb another CPU's rounding. An AVX-512 CPU (AMD EPYC, nineteenth
+    # session) gave losses up to 9.7e-6 away (relative), |w| 4.0e-7, and the signed sums, which
+    # cancel, 2.7e-4 (output layer) and 9.6e-4 (D's score) away in absolute terms. Seed 1
+    # moves every loss by 13 % or more; iterations=5 (another lr schedule) moves the signed
+    # sums by 0.02 and 0.07.
+    assert got["losses"] == pytest.approx(pinned["losses"], rel=1e-4)
+    assert got["abs_sum"] == pytest.approx(pinned["abs_sum"], rel=1e-5)
+    assert got["output_sum"] == pytest.approx(pinned["output_sum"], abs=5e-3)
+    assert got["score_sum"] == pytest.approx(pinned["score_sum"], abs=5e-3)
 
 
 def test_seeded_rng_draws_as_manual_seed_and_restores_the_caller_state():
