@@ -394,6 +394,15 @@ class Agent(SpeakerPacksMixin):
     def _row(self, speaker: str) -> int:
         return self.registry.get(speaker).row
 
+    @staticmethod
+    def _check_library(library: MotionLibrary | None, speaker: str) -> None:
+        """Refuse a motion library of another speaker (ConfigError)."""
+        if library is not None and library.speaker not in (None, speaker):
+            raise ConfigError(
+                f"the motion library holds the recordings of {library.speaker!r}, not of "
+                f"{speaker!r}; build it from the training data of {speaker!r}"
+            )
+
     # -- learning -----------------------------------------------------------------------
     def learn_speaker(
         self,
@@ -637,11 +646,7 @@ class Agent(SpeakerPacksMixin):
         row = self._row(speaker)
         if (audio is None) == (features is None):
             raise ConfigError("pass exactly one of audio or features")
-        if motion_library is not None and motion_library.speaker not in (None, speaker):
-            raise ConfigError(
-                f"the motion library holds the recordings of {motion_library.speaker!r}, not "
-                f"of {speaker!r}; build it from the training data of {speaker!r}"
-            )
+        self._check_library(motion_library, speaker)
         if features is None:
             features = audio_features(audio, sample_rate)
         poses = generate_sequence(
@@ -653,15 +658,25 @@ class Agent(SpeakerPacksMixin):
 
     @overload
     def evaluate(
-        self, experience: Experience, speaker: str | None = None, *, baselines: None = None
+        self,
+        experience: Experience,
+        speaker: str | None = None,
+        *,
+        baselines: None = None,
+        motion_library: MotionLibrary | None = None,
     ) -> dict[str, float]: ...
 
     @overload
     def evaluate(
-        self, experience: Experience, speaker: str | None = None, *, baselines: Experience
+        self,
+        experience: Experience,
+        speaker: str | None = None,
+        *,
+        baselines: Experience,
+        motion_library: MotionLibrary | None = None,
     ) -> dict[str, dict[str, float]]: ...
 
-    def evaluate(self, experience, speaker=None, *, baselines=None):
+    def evaluate(self, experience, speaker=None, *, baselines=None, motion_library=None):
         """Score the agent on a speaker's held-out data, optionally beside the baselines.
 
         Args:
@@ -670,6 +685,9 @@ class Agent(SpeakerPacksMixin):
             baselines: the speaker's *training* data, optional. The agent keeps no speaker's
                 poses, so the ``median`` and ``retrieval`` baselines need them passed in (e.g.
                 the train split of a data folder); ``source`` is the agent as pretrained.
+            motion_library: score the model's poses after motion matching against the
+                speaker's recordings, as :meth:`generate` makes them with it (the baselines
+                are not matched).
 
         Returns:
             Without ``baselines``: the model's scores
@@ -681,11 +699,14 @@ class Agent(SpeakerPacksMixin):
 
         Raises:
             UnknownSpeakerError: for a speaker the agent does not know.
+            ConfigError: a motion library of another speaker.
             DataError: if the data has no 64-frame window to score.
         """
         name = speaker or experience.speaker
+        row = self._row(name)
+        self._check_library(motion_library, name)
         scores = evaluate_model(
-            self.model, self.stats, experience, self._row(name), self.generator_for(name)
+            self.model, self.stats, experience, row, self.generator_for(name), motion_library
         )
         if baselines is None:
             return scores

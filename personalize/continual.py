@@ -114,19 +114,19 @@ def score_learned(
     ``motion_segment``, after motion matching with segments of that many frames against the
     speaker's own training data (:mod:`personalize.matching`).
     """
-    from personalize.evaluation import evaluation_windows, score_windows
-    from personalize.inference import generate_for_windows
-    from personalize.matching import MotionLibrary, match_motion
+    from personalize.evaluation import score_windows, scored_poses
+    from personalize.matching import MotionLibrary
 
     row = {k: [float("nan")] * m for k in metrics}
     poses = {}
     for j, task in enumerate(learned):
         spk_row = agent.registry.get(task.name).row
         generator = agent.generator_for(task.name)  # adapter speakers: through their adapter
-        windows = evaluation_windows(task.test)
-        pred = generate_for_windows(agent.model, agent.stats, windows, spk_row, generator)
+        library = None
         if motion_segment is not None:
-            pred = match_motion(pred, MotionLibrary.from_experience(task.train, motion_segment))
+            library = MotionLibrary.from_experience(task.train, motion_segment)
+        windows, pred = scored_poses(agent.model, agent.stats, task.test, spk_row, generator,
+                                     library)  # fmt: skip
         scores = score_windows(pred, windows, agent.stats)  # what evaluate_model returns
         for k in metrics:
             row[k][j] = float(scores[k])

@@ -20,6 +20,7 @@ import numpy as np
 from personalize.data.experience import WINDOW, Experience, Windows
 from personalize.data.poses import PoseStats
 from personalize.inference import generate_for_windows
+from personalize.matching import MotionLibrary, match_motion
 from personalize.model import GestureModel
 
 POSE_KEYS = ("pck", "l1", "fid", "w1_speed", "w1_accel")
@@ -103,6 +104,7 @@ def evaluate_model(
     experience: Experience,
     speaker_row: int,
     generator=None,
+    motion_library: MotionLibrary | None = None,
 ) -> dict[str, float]:
     """Every score (:data:`SCORE_KEYS`) of the model's poses for ``speaker_row``.
 
@@ -115,13 +117,32 @@ def evaluate_model(
         experience: held-out data of the speaker.
         speaker_row: the style row to generate with.
         generator: a generator override (a speaker's adapter); default ``model.generator``.
+        motion_library: score the poses after motion matching against it
+            (:func:`personalize.matching.match_motion`, each window on its own, so the
+            grounding gap's swap stays exact); None: the generator's own poses.
 
     Returns:
         The score dict of :func:`score_windows`.
     """
+    windows, pred = scored_poses(model, stats, experience, speaker_row, generator, motion_library)
+    return score_windows(pred, windows, stats)
+
+
+def scored_poses(
+    model: GestureModel,
+    stats: PoseStats,
+    experience: Experience,
+    speaker_row: int,
+    generator=None,
+    motion_library: MotionLibrary | None = None,
+) -> tuple[Windows, np.ndarray]:
+    """The evaluation windows of ``experience`` and the ``(N, 64, 52, 2)`` poses scored for
+    them (arguments as :func:`evaluate_model`'s), for callers that keep the poses too."""
     windows = evaluation_windows(experience)
     pred = generate_for_windows(model, stats, windows, speaker_row, generator)
-    return score_windows(pred, windows, stats)
+    if motion_library is not None:
+        pred = match_motion(pred, motion_library)
+    return windows, pred
 
 
 def truth_scores(experience: Experience) -> dict[str, float]:

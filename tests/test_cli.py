@@ -250,9 +250,21 @@ def test_workflow_pretrain_add_speaker_generate_render_evaluate(data_dir, speech
         assert row in table.stdout
     bare = invoke("evaluate", agent, "--data", data_dir, "--no-baselines", "--json")
     assert "baselines" not in json.loads(bare.stdout)
+    assert json.loads(bare.stdout)["motion_matching"] is None
+    matched = invoke("evaluate", agent, "--data", data_dir, "--no-baselines", "--match-motion",
+                     "--json")  # fmt: skip
+    assert matched.exit_code == 0, matched.output
+    matched = json.loads(matched.stdout)
+    assert matched["motion_matching"]["oliver"]["segment"] == 10
+    bare_fid = json.loads(bare.stdout)["scores"]["oliver"]["fid"]
+    assert matched["scores"]["oliver"]["fid"] != pytest.approx(bare_fid)
     one = invoke("evaluate", agent, "--data", data_dir / "oliver" / "test", "--speaker", "oliver")
     assert one.exit_code == 0, one.output
     assert "no baselines for 'oliver'" in one.stderr  # a folder of test clips: no train split
+    lone = invoke("evaluate", agent, "--data", data_dir / "oliver" / "test", "--speaker",
+                  "oliver", "--match-motion")  # fmt: skip
+    assert lone.exit_code == 1
+    assert_one_line_error(lone.stderr, "--match-motion needs the train split of 'oliver'")
 
     result = invoke("history", agent, "--json")
     assert [v["action"] for v in json.loads(result.stdout)] == ["pretrain", "learn oliver"]

@@ -105,3 +105,26 @@ def test_generate_snaps_to_the_library_and_refuses_another_speakers(tiny_agent, 
     theirs = MotionLibrary.from_experience(target.train, segment=6)
     with pytest.raises(ConfigError, match=f"recordings of '{target.name}', not of 'lec_cosmic'"):
         tiny_agent.generate(features=features, speaker="lec_cosmic", motion_library=theirs)
+
+
+def test_evaluate_scores_the_matched_poses_and_leaves_the_baselines_alone(tiny_agent, tiny_corpus):
+    from personalize.evaluation import evaluation_windows, score_windows
+    from personalize.inference import generate_for_windows
+
+    source, test = tiny_corpus.source, tiny_corpus.source.test
+    own = MotionLibrary.from_experience(source.train, segment=6)
+    windows = evaluation_windows(test)
+    row = tiny_agent.registry.get("lec_cosmic").row
+    pred = generate_for_windows(tiny_agent.model, tiny_agent.stats, windows, row)
+    expected = score_windows(match_motion(pred, own), windows, tiny_agent.stats)
+    matched = tiny_agent.evaluate(test, speaker="lec_cosmic", motion_library=own)
+    assert matched == pytest.approx(expected, nan_ok=True)
+    assert matched["fid"] != pytest.approx(tiny_agent.evaluate(test, speaker="lec_cosmic")["fid"])
+    table = tiny_agent.evaluate(test, speaker="lec_cosmic", baselines=source.train,
+                                motion_library=own)  # fmt: skip
+    plain = tiny_agent.evaluate(test, speaker="lec_cosmic", baselines=source.train)
+    assert table["model"] == pytest.approx(expected, nan_ok=True)
+    assert table["median"] == pytest.approx(plain["median"], nan_ok=True)
+    theirs = MotionLibrary.from_experience(tiny_corpus.targets[0].train, segment=6)
+    with pytest.raises(ConfigError, match="not of 'lec_cosmic'"):
+        tiny_agent.evaluate(test, speaker="lec_cosmic", motion_library=theirs)

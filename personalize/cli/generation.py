@@ -188,6 +188,15 @@ def evaluate(
             rich_help_panel=OUTPUT,
         ),
     ] = True,
+    match_motion: Annotated[
+        bool,
+        typer.Option(
+            "--match-motion",
+            help="Score each speaker's poses after motion matching against its train split "
+            "in --data, as generate --match-motion makes them (the baselines are not matched).",
+            rich_help_panel=OUTPUT,
+        ),
+    ] = False,
     as_json: Annotated[bool, json_flag("the scores")] = False,
 ) -> None:
     """Score the agent on held-out test data, beside the trivial baselines.
@@ -198,6 +207,7 @@ def evaluate(
     poses (`truth`).
     """
     from personalize.data.speaker_dir import list_speakers
+    from personalize.matching import MotionLibrary
 
     agent = load_agent(agent_dir)
     known = agent.registry.names()
@@ -216,12 +226,25 @@ def evaluate(
                 )
     scores: dict[str, dict[str, float]] = {}
     table: dict[str, dict[str, dict[str, float]]] = {}
+    matching: dict[str, dict[str, int]] = {}
     for name, exp in tests.items():
-        train = baseline_data(data, name, explain=not as_json) if baselines else None
+        train = None  # the speaker's train split: for the baselines and for matching
+        if baselines or match_motion:
+            explain = baselines and not (match_motion or as_json)  # matching fails instead
+            train = baseline_data(data, name, explain=explain)
+        library = None
+        if match_motion:
+            if train is None:
+                raise DataError(
+                    f"--match-motion needs the train split of {name!r} in {str(data)!r}"
+                )
+            library = MotionLibrary.from_experience(train)
+            matching[name] = {"segment": library.segment, "candidates": len(library)}
         with spinner(f"evaluating {name}", not as_json):
-            if train is not None:
+            if baselines and train is not None:
                 try:
-                    rows = agent.evaluate(exp, speaker=name, baselines=train)
+                    rows = agent.evaluate(exp, speaker=name, baselines=train,
+                                          motion_library=library)  # fmt: skip
                 except DataError as error:  # e.g. no 64-frame window in the train split
                     if not as_json:
                         note(f"no baselines for {name!r}: {error}")
@@ -229,12 +252,15 @@ def evaluate(
                     scores[name] = rows.pop("model")
                     table[name] = rows
                     continue
-            scores[name] = agent.evaluate(exp, speaker=name)
+            scores[name] = agent.evaluate(exp, speaker=name, motion_library=library)
     if as_json:
-        result = {"agent": str(agent_dir), "version": agent.version, "scores": scores}
+        result = {"agent": str(agent_dir), "version": agent.version, "scores": scores,
+                  "motion_matching": matching if match_motion else None}  # fmt: skip
         if baselines:
             result["baselines"] = table
         print_json(result)
         return
     title = f"{agent_dir} — version {agent.version}, test data {data}"
+    if match_motion:
+        title += ", after motion matching"
     out.print(scores_table(title, scores, table))
