@@ -394,15 +394,6 @@ class Agent(SpeakerPacksMixin):
     def _row(self, speaker: str) -> int:
         return self.registry.get(speaker).row
 
-    @staticmethod
-    def _check_library(library: MotionLibrary | None, speaker: str) -> None:
-        """Refuse a motion library of another speaker (ConfigError)."""
-        if library is not None and library.speaker not in (None, speaker):
-            raise ConfigError(
-                f"the motion library holds the recordings of {library.speaker!r}, not of "
-                f"{speaker!r}; build it from the training data of {speaker!r}"
-            )
-
     # -- learning -----------------------------------------------------------------------
     def learn_speaker(
         self,
@@ -646,7 +637,8 @@ class Agent(SpeakerPacksMixin):
         row = self._row(speaker)
         if (audio is None) == (features is None):
             raise ConfigError("pass exactly one of audio or features")
-        self._check_library(motion_library, speaker)
+        if motion_library is not None:
+            motion_library.check_speaker(speaker)
         if features is None:
             features = audio_features(audio, sample_rate)
         poses = generate_sequence(
@@ -704,7 +696,8 @@ class Agent(SpeakerPacksMixin):
         """
         name = speaker or experience.speaker
         row = self._row(name)
-        self._check_library(motion_library, name)
+        if motion_library is not None:
+            motion_library.check_speaker(name)
         scores = evaluate_model(
             self.model, self.stats, experience, row, self.generator_for(name), motion_library
         )

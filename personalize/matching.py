@@ -119,6 +119,18 @@ class MotionLibrary:
     def __len__(self) -> int:
         return len(self.segments)
 
+    def check_speaker(self, speaker: str) -> None:
+        """Refuse to match ``speaker``'s output to another speaker's recordings.
+
+        Raises:
+            ConfigError: the library holds the recordings of a speaker other than ``speaker``.
+        """
+        if self.speaker not in (None, speaker):
+            raise ConfigError(
+                f"the motion library holds the recordings of {self.speaker!r}, not of "
+                f"{speaker!r}; build it from the training data of {speaker!r}"
+            )
+
 
 def match_motion(poses: np.ndarray, library: MotionLibrary) -> np.ndarray:
     """``poses`` with every half-overlapping segment replaced by its nearest real stretch.

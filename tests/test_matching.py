@@ -128,3 +128,11 @@ def test_evaluate_scores_the_matched_poses_and_leaves_the_baselines_alone(tiny_a
     theirs = MotionLibrary.from_experience(tiny_corpus.targets[0].train, segment=6)
     with pytest.raises(ConfigError, match="not of 'lec_cosmic'"):
         tiny_agent.evaluate(test, speaker="lec_cosmic", motion_library=theirs)
+
+
+def test_a_library_checks_whose_recordings_it_holds():
+    clip = np.zeros((12, 52, 2), np.float32)
+    MotionLibrary.from_poses([clip], segment=4, speaker="maher").check_speaker("maher")
+    MotionLibrary.from_poses([clip], segment=4).check_speaker("anyone")  # speaker unknown
+    with pytest.raises(ConfigError, match="recordings of 'maher', not of 'oliver'"):
+        MotionLibrary.from_poses([clip], segment=4, speaker="maher").check_speaker("oliver")

@@ -229,7 +229,7 @@ def test_motion_libraries_of_unknown_or_other_speakers_are_refused(agent, speake
     library = MotionLibrary.from_experience(other.train)
     with pytest.raises(ConfigError, match="a speaker the agent lacks"):
         create_app(agent, motion_libraries={other.name: library})
-    with pytest.raises(ConfigError, match=f"holds the recordings of '{other.name}'"):
+    with pytest.raises(ConfigError, match=f"recordings of '{other.name}', not of '{speaker}'"):
         create_app(agent, motion_libraries={speaker: library})
 
 

@@ -93,10 +93,7 @@ def create_app(
     for name, library in libraries.items():
         if name not in agent.registry:
             raise ConfigError(f"a motion library is given for {name!r}, a speaker the agent lacks")
-        if library.speaker not in (None, name):
-            raise ConfigError(
-                f"the motion library given for {name!r} holds the recordings of {library.speaker!r}"
-            )
+        library.check_speaker(name)
     app = FastAPI(title="personalize live avatars", version=str(PROTOCOL_VERSION))
     app.state.agent, app.state.limits, app.state.streams = agent, limits, 0
     # Warm up: the first generator calls of a process are slow (allocations, kernel choice);
