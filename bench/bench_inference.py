@@ -6,7 +6,8 @@ reading the file, the log-mel features, the generator over half-overlapping 64-f
 and the cross-fade. Reports the median of ``--runs`` timed runs after ``--warmup`` runs, the
 x-real-time factor (audio seconds per wall second) and a breakdown (features vs model), and
 the time that motion matching adds (:func:`personalize.matching.match_motion` of the 60 s of
-poses against a library of 2 minutes of the speaker's motion, the default 10-frame segment).
+poses against a library of 2 minutes of the speaker's motion and speech: the default 10-frame
+segment and speech weight, and on poses alone).
 
     python bench/bench_inference.py                      # cpu and paper presets
     python bench/bench_inference.py --presets cpu --runs 20 --json out.json
@@ -31,6 +32,7 @@ import torch
 
 from personalize import Agent, synthetic
 from personalize.data.audio import SAMPLE_RATE, audio_features
+from personalize.data.experience import Experience
 from personalize.data.poses import PoseStats
 from personalize.inference import generate_sequence
 from personalize.matching import MotionLibrary, match_motion
@@ -80,7 +82,11 @@ def main(argv: list[str] | None = None) -> int:
         sf.write(wav, clip.wave, SAMPLE_RATE, subtype="PCM_16")
         feats = audio_features(wav)
         recorded = synthetic.synthesize_clip(style, 120.0, seed=1, name="bench")
-        library = MotionLibrary.from_poses([recorded.poses])
+        recorded_speech = Experience.from_arrays(
+            "bench", audio_features(recorded.wave, SAMPLE_RATE), recorded.poses
+        )
+        poses_only = MotionLibrary.from_experience(recorded_speech, audio_weight=0.0)
+        library = MotionLibrary.from_experience(recorded_speech)  # the default speech weight
         for preset in [p.strip() for p in args.presets.split(",") if p.strip()]:
             agent = build_agent(preset, clip, args.device)
             total = median_time(
@@ -92,7 +98,12 @@ def main(argv: list[str] | None = None) -> int:
                 args.runs, args.warmup,
             )  # fmt: skip
             poses = agent.generate(wav, speaker="bench")
-            matching = median_time(lambda p=poses: match_motion(p, library), args.runs, args.warmup)
+            matching = median_time(
+                lambda p=poses: match_motion(p, library, audio=feats), args.runs, args.warmup
+            )
+            pose_matching = median_time(
+                lambda p=poses: match_motion(p, poses_only), args.runs, args.warmup
+            )
             row = {
                 "preset": preset,
                 "audio_seconds": args.seconds,
@@ -102,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
                 "features_seconds": features,
                 "model_seconds": model,
                 "matching_seconds": matching,
+                "matching_audio_weight": library.audio_weight,
+                "pose_matching_seconds": pose_matching,
                 "matching_candidates": len(library),
                 "generator_parameters": sum(p.numel() for p in agent.model.generator.parameters()),
                 "runs": args.runs,
@@ -113,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{preset:>6}: {total:.3f} s for {args.seconds:.0f} s of audio "
                 f"({row['x_real_time']:.0f}x real time; features {features:.3f} s, "
                 f"model {model:.3f} s; {len(poses)} frames; median of {args.runs}); "
-                f"motion matching adds {matching:.3f} s ({len(library)} candidate stretches)"
+                f"motion matching adds {matching:.3f} s ({len(library)} candidate stretches, "
+                f"speech weight {library.audio_weight:g}; {pose_matching:.3f} s on poses only)"
             )
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

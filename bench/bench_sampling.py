@@ -23,9 +23,12 @@ diversity target costs when the spread is simply scaled up).
 A fourth trains nothing either: ``match:L`` is motion matching (eighteenth session,
 :mod:`personalize.matching`, with ``L``-frame segments): every generated window is snapped to
 the real motion of the speaker's 2 training minutes. Does snapping a blurred generation to
-real gestures buy spread without costing PCK?
+real gestures buy spread without costing PCK? ``match:L:W`` adds the speech term of weight
+``W`` to the matching cost (twentieth session; ``match:L`` is ``match:L:0``, poses only, as the
+eighteenth session measured it, whatever the library's default).
 
-Variants: ``argmax`` (the default), ``mode:TAU:L``, ``style:SCALE``, ``gain:G``, ``match:L``.
+Variants: ``argmax`` (the default), ``mode:TAU:L``, ``style:SCALE``, ``gain:G``, ``match:L``,
+``match:L:W``.
 
 Usage::
 
@@ -154,19 +157,22 @@ def motion_gain(gain: float) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def motion_matching(agent: Agent, subsets: dict, length: int) -> Iterator[None]:
-    """Inside the block, generated windows are snapped to the speaker's own training motion."""
+def motion_matching(
+    agent: Agent, subsets: dict, length: int, audio_weight: float = 0.0
+) -> Iterator[None]:
+    """Inside the block, generated windows are snapped to the speaker's own training motion
+    (with the speech term of weight ``audio_weight`` in the cost)."""
     from personalize import evaluation
 
     generate = evaluation.generate_for_windows
     libraries = {
-        agent._row(name): MotionLibrary.from_experience(train, length)
+        agent._row(name): MotionLibrary.from_experience(train, length, audio_weight)
         for name, train in subsets.items()
     }
 
     def matched(model, stats, windows, speaker_row, generator=None):
         poses = generate(model, stats, windows, speaker_row, generator)
-        return match_motion(poses, libraries[speaker_row])
+        return match_motion(poses, libraries[speaker_row], audio=windows.audio)
 
     evaluation.generate_for_windows = matched
     try:
@@ -182,14 +188,15 @@ def parse_variant(variant: str) -> tuple[str, tuple[float, ...]]:
         SystemExit: naming the variant and the accepted forms.
     """
     kind, *values = variant.split(":")
-    counts = {"argmax": 0, "mode": 2, "style": 1, "gain": 1, "match": 1}
+    counts = {"argmax": (0,), "mode": (2,), "style": (1,), "gain": (1,), "match": (1, 2)}
     try:
         numbers = tuple(float(v) for v in values)
     except ValueError:
         numbers = None
-    if kind not in counts or numbers is None or len(numbers) != counts[kind]:
+    if kind not in counts or numbers is None or len(numbers) not in counts[kind]:
         raise SystemExit(
-            f"unknown variant {variant!r}: argmax, mode:TAU:L, style:SCALE, gain:G or match:L"
+            f"unknown variant {variant!r}: argmax, mode:TAU:L, style:SCALE, gain:G, match:L "
+            "or match:L:W"
         )
     return kind, numbers
 
@@ -207,7 +214,7 @@ def variant_context(agent: Agent, variant: str, seed: int, subsets: dict):
         return stack
     kind, values = parse_variant(variant)
     if kind == "match":
-        return motion_matching(agent, subsets, int(values[0]))
+        return motion_matching(agent, subsets, int(values[0]), *values[1:])
     if kind == "mode":
         return mode_sampling(values[0], int(values[1]), seed)
     if kind == "style":

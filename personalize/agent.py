@@ -645,7 +645,7 @@ class Agent(SpeakerPacksMixin):
             self.model, self.stats, features, row, text, self.generator_for(speaker)
         )
         if motion_library is not None:
-            poses = match_motion(poses, motion_library)
+            poses = match_motion(poses, motion_library, audio=features)
         return self.stats.encode(poses) if normalized else poses
 
     @overload

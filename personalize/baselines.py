@@ -102,18 +102,6 @@ def median_baseline(train: Experience, test: Experience) -> np.ndarray:
 # ----------------------------------------------------------------------------- retrieval
 
 
-def _band_statistics(train: Experience) -> tuple[np.ndarray, np.ndarray]:
-    """Per-band mean and standard deviation of every audio frame of ``train``."""
-    count = sum(len(c.audio) for c in train.clips)
-    if count == 0:
-        raise DataError(f"experience of {train.speaker!r} has no audio frames to retrieve from")
-    total = sum(c.audio.astype(np.float64).sum(0) for c in train.clips)
-    squares = sum(np.square(c.audio.astype(np.float64)).sum(0) for c in train.clips)
-    mean = total / count
-    std = np.sqrt(np.maximum(squares / count - mean**2, 0.0))
-    return mean, np.maximum(std, FEATURE_EPS)
-
-
 def _starts(experience: Experience, hop: int) -> list[tuple[int, int]]:
     """``(clip, start frame)`` of the windows of ``experience.windows(hop=hop)``, in order."""
     return experience._window_starts(WINDOW, hop)  # the definition Experience.windows uses
@@ -178,7 +166,7 @@ def retrieval_indices(train: Experience, test: Experience) -> np.ndarray:
     starts = _starts(train, HOP)
     if not starts:
         train.windows()  # raises the DataError that names the longest clip
-    mean, std = _band_statistics(train)
+    mean, std = train.audio_statistics(FEATURE_EPS)
     query = retrieval_features(test, mean, std, hop=WINDOW)
     if len(query) == 0:
         evaluation_windows(test)  # raises the DataError that names the longest clip

@@ -106,16 +106,18 @@ def score_learned(
     m: int,
     metrics: Sequence[str] = R_METRICS,
     motion_segment: int | None = None,
+    motion_audio_weight: float | None = None,
 ) -> tuple[dict[str, list[float]], dict[str, np.ndarray]]:
     """One row of every R matrix (NaN past the learned speakers) and the generated poses.
 
     Each speaker is scored as :meth:`Agent.evaluate` scores it (its style row, through its
     adapter when it has one), on the non-overlapping windows of its test data; with
     ``motion_segment``, after motion matching with segments of that many frames against the
-    speaker's own training data (:mod:`personalize.matching`).
+    speaker's own training data (:mod:`personalize.matching`), with the speech term of weight
+    ``motion_audio_weight`` in the cost (None: the library's default).
     """
     from personalize.evaluation import score_windows, scored_poses
-    from personalize.matching import MotionLibrary
+    from personalize.matching import DEFAULT_AUDIO_WEIGHT, MotionLibrary
 
     row = {k: [float("nan")] * m for k in metrics}
     poses = {}
@@ -124,7 +126,8 @@ def score_learned(
         generator = agent.generator_for(task.name)  # adapter speakers: through their adapter
         library = None
         if motion_segment is not None:
-            library = MotionLibrary.from_experience(task.train, motion_segment)
+            weight = DEFAULT_AUDIO_WEIGHT if motion_audio_weight is None else motion_audio_weight
+            library = MotionLibrary.from_experience(task.train, motion_segment, weight)
         windows, pred = scored_poses(agent.model, agent.stats, task.test, spk_row, generator,
                                      library)  # fmt: skip
         scores = score_windows(pred, windows, agent.stats)  # what evaluate_model returns
@@ -156,6 +159,7 @@ def continual_run(
     status: Callable[[str], AbstractContextManager] | None = None,
     on_step: Callable[[Step], None] | None = None,
     motion_segment: int | None = None,
+    motion_audio_weight: float | None = None,
 ) -> ContinualResult:
     """Learn ``tasks`` in order and score every learned speaker after each experience.
 
@@ -174,6 +178,7 @@ def continual_run(
         on_step: called after every experience (to record or print it).
         motion_segment: score after motion matching with segments of this many frames
             (:func:`score_learned`; None: the generator's own poses, the published protocol).
+        motion_audio_weight: the matching cost's speech weight (None: the library's default).
 
     Returns:
         The R rows (``done`` then the new ones) and the steps run now.
@@ -195,7 +200,13 @@ def continual_run(
                 **settings,
             )
         with status("scoring held-out data") if status is not None else contextlib.nullcontext():
-            row, poses = score_learned(agent, tasks[: i + 1], m, motion_segment=motion_segment)
+            row, poses = score_learned(
+                agent,
+                tasks[: i + 1],
+                m,
+                motion_segment=motion_segment,
+                motion_audio_weight=motion_audio_weight,
+            )
             step = Step(i, task, report, row, poses)
             if baselines:
                 step.baselines = baseline_scores(task.train, task.test, agent.stats, source=agent)

@@ -141,7 +141,7 @@ def scored_poses(
     windows = evaluation_windows(experience)
     pred = generate_for_windows(model, stats, windows, speaker_row, generator)
     if motion_library is not None:
-        pred = match_motion(pred, motion_library)
+        pred = match_motion(pred, motion_library, audio=windows.audio)
     return windows, pred
 
 

@@ -11,6 +11,7 @@ from personalize import metrics
 from personalize.benchmark import BenchmarkConfig, run_benchmark, summarize
 from personalize.benchmark.report import PER_SPEAKER
 from personalize.errors import ConfigError
+from personalize.matching import DEFAULT_AUDIO_WEIGHT
 
 SMALL = dict(
     strategies=["finetune", "cdiffgan"],
@@ -21,6 +22,18 @@ SMALL = dict(
     corpus_sizes=dict(source_minutes=4.0, target_minutes=2.5, test_minutes=1.0),
     strategy_settings={"cdiffgan": {"shift_steps": 3}},
 )
+
+
+def _bench_module(name: str):
+    """A script of bench/, imported as a module."""
+    import importlib
+    import sys
+    from pathlib import Path
+
+    bench = str(Path(__file__).resolve().parents[1] / "bench")
+    if bench not in sys.path:
+        sys.path.insert(0, bench)
+    return importlib.import_module(name)
 
 
 def _same(a, b) -> bool:
@@ -172,13 +185,49 @@ def test_motion_matching_changes_the_scores_and_not_the_training(small_run, tmp_
     assert not _same(cell["R"]["pck"], plain["R"]["pck"])  # other poses scored
     assert "scored after motion matching (8-frame segments" in (tmp_path / "report.md").read_text()
     saved = json.loads((tmp_path / "config.json").read_text())
-    assert saved["match_motion"] == 8
+    assert saved["match_motion"] == 8 and saved["match_audio_weight"] == DEFAULT_AUDIO_WEIGHT
+
+    # bench/bench_rematch.py makes the same scores from the unmatched run's saved poses
+    rematch = _bench_module("bench_rematch")
+    again = rematch.rematch_run(out, tmp_path / "rematched", 8, DEFAULT_AUDIO_WEIGHT, ["finetune"])
+    assert _same(again["cells"][0]["R"], cell["R"])
+    report = json.loads((tmp_path / "rematched" / "report.json").read_text())
+    assert report["config"]["match_motion"] == 8 and _same(report["cells"][0]["R"], cell["R"])
+    # the matched source stands beside matched scores, the same in both
+    base = json.loads((tmp_path / "baselines" / "seed0.json").read_text())
+    again_base = json.loads((tmp_path / "rematched" / "baselines" / "seed0.json").read_text())
+    plain_base = json.loads((out / "baselines" / "seed0.json").read_text())
+    for name in ("oliver", "maher"):
+        matched_source = base["scores"][name]["source_matched"]
+        assert matched_source == pytest.approx(again_base["scores"][name]["source_matched"])
+        assert matched_source["fid"] != pytest.approx(base["scores"][name]["source"]["fid"])
+        assert "source_matched" not in plain_base["scores"][name]
+    assert "*source_matched* (baseline)" in (tmp_path / "report.md").read_text()
+    with pytest.raises(SystemExit, match="scored after matching already"):
+        rematch.rematch_run(tmp_path, tmp_path / "twice")
     del saved["match_motion"]  # a run made before the setting existed: matching was off
     (tmp_path / "config.json").write_text(json.dumps(saved))
     with pytest.raises(ConfigError, match="another configuration"):
         run_benchmark(config, tmp_path, finished_only=True)
     with pytest.raises(ValueError, match="greater than or equal to 2"):
         BenchmarkConfig(match_motion=1)
+
+
+def test_matching_records_its_speech_weight_and_old_runs_read_as_poses_only():
+    from personalize.benchmark.protocol import _shared
+    from personalize.matching import DEFAULT_AUDIO_WEIGHT
+
+    assert BenchmarkConfig(match_motion=10).match_audio_weight == DEFAULT_AUDIO_WEIGHT
+    assert BenchmarkConfig(match_motion=10, match_audio_weight=0).match_audio_weight == 0
+    assert BenchmarkConfig().match_audio_weight is None  # no matching, no weight
+    with pytest.raises(ValueError, match="set match_motion"):
+        BenchmarkConfig(match_audio_weight=0.5)
+    old = BenchmarkConfig(match_motion=10, match_audio_weight=0).model_dump(mode="json")
+    del old["match_audio_weight"]  # saved before the speech term existed
+    assert _shared(old) == _shared(
+        BenchmarkConfig(match_motion=10, match_audio_weight=0).model_dump(mode="json")
+    )
+    assert _shared(old) != _shared(BenchmarkConfig(match_motion=10).model_dump(mode="json"))
 
 
 def test_cells_run_in_parallel_workers_give_the_same_records(small_run, tmp_path):

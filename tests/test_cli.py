@@ -16,6 +16,7 @@ import soundfile as sf
 from typer.testing import CliRunner
 
 from personalize.cli import INTERRUPTED, app
+from personalize.matching import DEFAULT_AUDIO_WEIGHT
 
 runner = CliRunner()
 
@@ -218,6 +219,17 @@ def test_workflow_pretrain_add_speaker_generate_render_evaluate(data_dir, speech
     assert result.exit_code == 0, result.output
     matching = json.loads(result.stdout)["motion_matching"]
     assert matching["segment"] == 10 and matching["candidates"] > 0
+    assert matching["audio_weight"] == DEFAULT_AUDIO_WEIGHT
+    posed = invoke("generate", agent, "--speaker", "oliver", "--audio", speech_wav, "--out",
+                   tmp_path / "posed.npz", "--match-motion", data_dir, "--match-audio", "0",
+                   "--json")  # fmt: skip
+    assert json.loads(posed.stdout)["motion_matching"]["audio_weight"] == 0
+    with np.load(matched) as a, np.load(tmp_path / "posed.npz") as b:
+        assert not np.allclose(a["poses"], b["poses"])  # the speech term changed the matches
+    alone = invoke("generate", agent, "--speaker", "oliver", "--audio", speech_wav,
+                   "--out", matched, "--match-audio", "1")  # fmt: skip
+    assert alone.exit_code == 1
+    assert_one_line_error(alone.stderr, "--match-audio weighs speech in motion matching")
     with np.load(matched) as z:
         assert z["poses"].shape == poses.shape and not np.allclose(z["poses"], poses)
     plain = invoke("generate", agent, "--speaker", "oliver", "--audio", speech_wav,

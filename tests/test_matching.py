@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from personalize.data.audio import N_MELS, audio_frames_for
+from personalize.data.experience import Clip, Experience
 from personalize.data.poses import MASKED_JOINTS, MODEL_JOINTS, as_flat
 from personalize.errors import ConfigError, DataError, PoseError
-from personalize.matching import MotionLibrary, match_motion
+from personalize.matching import DEFAULT_AUDIO_WEIGHT, MotionLibrary, frame_audio, match_motion
 
 MODEL = list(MODEL_JOINTS)
 
@@ -99,7 +101,7 @@ def test_generate_snaps_to_the_library_and_refuses_another_speakers(tiny_agent, 
     assert own.speaker == "lec_cosmic"
     plain = tiny_agent.generate(features=features, speaker="lec_cosmic")
     snapped = tiny_agent.generate(features=features, speaker="lec_cosmic", motion_library=own)
-    np.testing.assert_array_equal(snapped, match_motion(plain, own))
+    np.testing.assert_array_equal(snapped, match_motion(plain, own, audio=features))
     assert not np.allclose(snapped, plain)
     target = tiny_corpus.targets[0]
     theirs = MotionLibrary.from_experience(target.train, segment=6)
@@ -116,7 +118,9 @@ def test_evaluate_scores_the_matched_poses_and_leaves_the_baselines_alone(tiny_a
     windows = evaluation_windows(test)
     row = tiny_agent.registry.get("lec_cosmic").row
     pred = generate_for_windows(tiny_agent.model, tiny_agent.stats, windows, row)
-    expected = score_windows(match_motion(pred, own), windows, tiny_agent.stats)
+    expected = score_windows(
+        match_motion(pred, own, audio=windows.audio), windows, tiny_agent.stats
+    )
     matched = tiny_agent.evaluate(test, speaker="lec_cosmic", motion_library=own)
     assert matched == pytest.approx(expected, nan_ok=True)
     assert matched["fid"] != pytest.approx(tiny_agent.evaluate(test, speaker="lec_cosmic")["fid"])
@@ -136,3 +140,76 @@ def test_a_library_checks_whose_recordings_it_holds():
     MotionLibrary.from_poses([clip], segment=4).check_speaker("anyone")  # speaker unknown
     with pytest.raises(ConfigError, match="recordings of 'maher', not of 'oliver'"):
         MotionLibrary.from_poses([clip], segment=4, speaker="maher").check_speaker("oliver")
+
+
+# ----------------------------------------------------------------------------- speech in the cost
+
+
+def still_clip(pose: float, loudness: float, frames: int = 12) -> Clip:
+    """A clip that holds one pose over speech whose every band is ``loudness``."""
+    audio = np.full((audio_frames_for(frames), N_MELS), loudness, dtype=np.float32)
+    return Clip(audio, constant(pose, frames))
+
+
+def test_frame_audio_averages_each_pose_frames_share_of_the_speech():
+    audio = np.arange(7, dtype=np.float64)[:, None] * np.ones((1, N_MELS))
+    # 7 audio frames over 3 pose frames: edges round(0, 2.33, 4.67, 7) = 0, 2, 5, 7
+    np.testing.assert_allclose(frame_audio(audio, 3)[:, 0], [0.5, 3.0, 5.5])
+    # more pose frames than audio frames: every pose frame still gets one audio frame
+    np.testing.assert_allclose(frame_audio(audio[:2], 4)[:, 0], [0.0, 0.0, 1.0, 1.0])
+
+
+def test_frame_audio_of_an_evaluation_window_is_the_retrieval_pooling():
+    from personalize.baselines import _pooled
+    from personalize.data.experience import AUDIO_WINDOW, WINDOW
+
+    rng = np.random.default_rng(4)
+    audio = rng.normal(size=(AUDIO_WINDOW, N_MELS))
+    np.testing.assert_allclose(frame_audio(audio, WINDOW), _pooled(audio, np.array([0]))[0])
+
+
+def test_speech_picks_between_stretches_that_move_alike():
+    # Two recordings: still at 0 over loud speech (+1) and still at 0.2 over quiet speech (-1).
+    # Per band the speech has mean 0 and std 1, and the poses a per-coordinate variance of 0.01.
+    speaker = Experience("maher", (still_clip(0.0, 1.0), still_clip(0.2, -1.0)))
+    query, quiet = constant(0.09, 12), np.full((audio_frames_for(12), N_MELS), -1.0)
+    # poses alone: 0.09 is nearer 0 than 0.2
+    poses_only = MotionLibrary.from_experience(speaker, segment=4, audio_weight=0.0)
+    assert poses_only.audio is None
+    np.testing.assert_allclose(match_motion(query, poses_only)[:, MODEL], 0.0)
+    np.testing.assert_array_equal(match_motion(query, poses_only, audio=quiet),
+                                  match_motion(query, poses_only))  # fmt: skip
+    # with speech at w = 1: cost to the loud stretch 0.09²/0.01 + 1 * (1 - -1)² = 4.81, to the
+    # quiet one 0.11²/0.01 + 0 = 1.21
+    weighed = MotionLibrary.from_experience(speaker, segment=4, audio_weight=1.0)
+    assert weighed.audio.shape == (2 * 9, 4, N_MELS)
+    np.testing.assert_allclose(weighed.audio_mean, 0.0, atol=1e-12)
+    np.testing.assert_allclose(weighed.audio_std, 1.0)
+    np.testing.assert_allclose(match_motion(query, weighed, audio=quiet)[:, MODEL], 0.2, atol=1e-6)
+    # at w = 0.05 the speech term (0.2) no longer outweighs the poses' (0.81 against 1.21)
+    light = MotionLibrary.from_experience(speaker, segment=4, audio_weight=0.05)
+    np.testing.assert_allclose(match_motion(query, light, audio=quiet)[:, MODEL], 0.0, atol=1e-6)
+    batch = np.stack([query, constant(0.15, 12)])  # 0.15: 2.25 to the loud one, 4.25 to 0.2
+    loud = np.full((2, audio_frames_for(12), N_MELS), 1.0)
+    out = match_motion(batch, weighed, audio=loud)  # loud speech pulls both windows to 0
+    np.testing.assert_allclose(out[:, :, MODEL], 0.0, atol=1e-6)
+    assert weighed.summary() == {"segment": 4, "candidates": 18, "audio_weight": 1.0}
+
+
+def test_speech_matching_refuses_missing_or_bad_speech():
+    speaker = Experience("maher", (still_clip(0.0, 1.0), still_clip(0.2, -1.0)))
+    weighed = MotionLibrary.from_experience(speaker, segment=4)
+    assert weighed.audio_weight == DEFAULT_AUDIO_WEIGHT > 0  # the default weighs speech
+    query = constant(0.1, 12)
+    with pytest.raises(ConfigError, match="pass the audio features the poses were generated"):
+        match_motion(query, weighed)
+    with pytest.raises(DataError, match=r"expected \(2, T_a, 64\) for 2 pose sequences"):
+        match_motion(np.stack([query, query]), weighed, audio=np.zeros((80, N_MELS)))
+    bad = np.zeros((80, N_MELS))
+    bad[3, 5] = np.nan
+    with pytest.raises(DataError, match="NaN"):
+        match_motion(query, weighed, audio=bad)
+    with pytest.raises(ConfigError, match="audio weight must be a number >= 0"):
+        MotionLibrary.from_experience(speaker, segment=4, audio_weight=-1.0)
+    with pytest.raises(DataError, match="needs the speech of its stretches"):
+        MotionLibrary(weighed.segments, 4, audio_weight=0.5)  # poses only, yet weighs speech

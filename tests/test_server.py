@@ -209,7 +209,7 @@ def test_generate_matches_motion_when_given_the_speakers_library(agent, speaker,
         body = c.post("/generate", files=files, data={"speaker": speaker}).json()
     matched = agent.generate(speech, speaker, sample_rate=SAMPLE_RATE, motion_library=library)
     plain = agent.generate(speech, speaker, sample_rate=SAMPLE_RATE)
-    assert body["motion_matching"] == {"segment": library.segment, "candidates": len(library)}
+    assert body["motion_matching"] == library.summary()
     assert np.abs(np.array(body["poses"]) - matched).max() < 0.01
     assert np.abs(matched - plain).max() > 1.0  # matching changed the output
 
@@ -238,7 +238,8 @@ def test_serve_match_motion_loads_each_speakers_train_split(agent, speaker, sour
     from personalize.cli.serve import motion_libraries
     from personalize.errors import ConfigError
 
-    libraries = motion_libraries(agent, source_data)
+    libraries = motion_libraries(agent, source_data, 0.25)
     assert list(libraries) == [speaker] and libraries[speaker].speaker == speaker
+    assert libraries[speaker].audio_weight == 0.25
     with pytest.raises(ConfigError, match="holds the train data of none"):
-        motion_libraries(agent, tmp_path)
+        motion_libraries(agent, tmp_path, 0.25)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from personalize.continual import R_METRICS, Task, continual_run, r_matrices
 from personalize.data.experience import WINDOW, Experience
@@ -122,6 +122,21 @@ class BenchmarkConfig(BaseModel):
     the published protocol). Training is unchanged, but the scored poses are then made of
     each speaker's recorded 2 minutes: a strategy that keeps no data is no longer data-free
     at generation."""
+    match_audio_weight: float | None = Field(None, ge=0.0)
+    """Weight of the speech term of the matching cost (:mod:`personalize.matching`; 0: poses
+    only). Set only with ``match_motion``, which fills in the library's default
+    (:data:`personalize.matching.DEFAULT_AUDIO_WEIGHT`) so that config.json records the value
+    used. Runs saved before the setting existed matched on poses alone (0)."""
+
+    @model_validator(mode="after")
+    def _audio_weight_with_matching(self) -> BenchmarkConfig:
+        from personalize.matching import DEFAULT_AUDIO_WEIGHT
+
+        if self.match_motion is None and self.match_audio_weight is not None:
+            raise ValueError("match_audio_weight is a setting of motion matching: set match_motion")
+        if self.match_motion is not None and self.match_audio_weight is None:
+            self.match_audio_weight = DEFAULT_AUDIO_WEIGHT
+        return self
 
 
 @dataclass
@@ -236,25 +251,64 @@ def _baselines(config: BenchmarkConfig, data: BenchmarkData, out: Path, seed: in
     learns that speaker from), ``source`` (the pretrained source model with the source
     speaker's style row, what the agent generates before learning the speaker) and ``truth``
     (motion scores of the real poses), all on the target's test split
-    (:func:`personalize.baselines.baseline_scores`). Stored in ``baselines/seed<k>.json``.
+    (:func:`personalize.baselines.baseline_scores`). A run scored after motion matching adds
+    ``source_matched`` (:func:`matched_source_scores`). Stored in ``baselines/seed<k>.json``.
     """
     from personalize.agent import Agent
     from personalize.baselines import baseline_scores
 
     path = out / "baselines" / f"seed{seed}.json"
     saved = _read_json(path)
+    matching = _matching(config)
     if saved is not None and saved.get("format") == BASELINE_FORMAT:
-        return saved
+        if matching is None or saved.get("matching") == matching:
+            return saved
+        record = saved  # e.g. copied from an unmatched run: add the matched source to it
+    else:
+        record = None
     source = Agent.load(out / "source", device="cpu")
-    scores = {}
-    for name, train, test in data.targets:
-        subset = train.subset(minutes=config.minutes, seed=seed)
-        scores[name] = baseline_scores(subset, test, source.stats, source=source)
-    record = {"format": BASELINE_FORMAT, "seed": seed, "minutes": config.minutes,
-              "speakers": [n for n, _, _ in data.targets], "scores": scores}  # fmt: skip
+    if record is None:
+        scores = {}
+        for name, train, test in data.targets:
+            subset = train.subset(minutes=config.minutes, seed=seed)
+            scores[name] = baseline_scores(subset, test, source.stats, source=source)
+        record = {"format": BASELINE_FORMAT, "seed": seed, "minutes": config.minutes,
+                  "speakers": [n for n, _, _ in data.targets], "scores": scores}  # fmt: skip
+    if matching is not None:
+        for name, train, test in data.targets:
+            subset = train.subset(minutes=config.minutes, seed=seed)
+            record["scores"][name]["source_matched"] = matched_source_scores(
+                config, source, subset, test
+            )
+        record["matching"] = matching
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_json(path, record)
     return record
+
+
+def _matching(config: BenchmarkConfig) -> dict | None:
+    """The matching settings a run's ``source_matched`` baseline was made with (None: off)."""
+    if config.match_motion is None:
+        return None
+    return {"segment": config.match_motion, "audio_weight": config.match_audio_weight}
+
+
+def matched_source_scores(
+    config: BenchmarkConfig, source, train: Experience, test: Experience
+) -> dict[str, float]:
+    """The ``source_matched`` baseline: the unadapted source model, scored after the run's
+    motion matching against the speaker's training subset ``train``.
+
+    Matching makes every pose of the speaker's own recordings, whatever the generator knows
+    of the speaker, so matched scores stand beside this row: what matching gives with nothing
+    learned (``docs/results.md``, "Motion matching with speech in the cost").
+    """
+    from personalize.evaluation import evaluate_model
+    from personalize.matching import MotionLibrary
+
+    library = MotionLibrary.from_experience(train, config.match_motion, config.match_audio_weight)
+    model, row = source.source_model(test.speaker)
+    return evaluate_model(model, source.stats, test, row, motion_library=library)
 
 
 @contextlib.contextmanager
@@ -357,6 +411,7 @@ def run_cell(
         label=label if progress else None,
         on_step=record,
         motion_segment=config.match_motion,
+        motion_audio_weight=config.match_audio_weight,
     )
     return _finish_cell(strategy, seed, data, steps, done, agent_dir)
 
@@ -409,6 +464,8 @@ def _shared(config: dict) -> dict:
     shared = {k: v for k, v in config.items() if k not in ("strategies", "seeds")}
     shared.setdefault("holdout", 0.2)  # saved before the setting existed: learn_speaker's default
     shared.setdefault("match_motion", None)  # saved before the setting existed: off
+    # saved before the speech term existed: matched on poses alone
+    shared.setdefault("match_audio_weight", None if shared["match_motion"] is None else 0.0)
     return shared
 
 

@@ -15,8 +15,9 @@ from personalize.continual import (  # noqa: F401 - LOWER_IS_BETTER: its old imp
     plot_forgetting,
 )
 
-BASELINE_ROWS = ("median", "retrieval", "source", "truth")
-"""Baseline rows of the tables (``truth``: the motion scores of the real poses)."""
+BASELINE_ROWS = ("median", "retrieval", "source", "source_matched", "truth")
+"""Baseline rows of the tables (``truth``: the motion scores of the real poses;
+``source_matched``: only in runs scored after motion matching)."""
 
 PER_SPEAKER = (
     ("pck", "PCK ↑", ".3f"),
@@ -202,9 +203,14 @@ def write_report(result: dict, out: str | Path, data=None) -> Path:
     (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
     seeds = result["config"]["seeds"]
     segment = result["config"].get("match_motion")
+    weight = result["config"].get("match_audio_weight") or 0.0  # runs before it: poses only
+    speech = f"speech weight {weight:g}" if weight else "poses only"
     matching = (
         f" Every speaker is scored after motion matching ({segment}-frame segments against its "
-        "own training subset, `personalize.matching`): not the published protocol."
+        f"own training subset, {speech}, `personalize.matching`): not the published protocol. "
+        "Every scored pose then comes from the speaker's own recordings, so matching hides "
+        "forgetting (a strategy that forgot a speaker is still snapped to that speaker's "
+        "motion); compare with *source_matched*, the unadapted source matched the same way."
         if segment
         else ""
     )

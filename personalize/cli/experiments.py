@@ -14,6 +14,8 @@ from personalize.cli.options import (
     TRAINING,
     iterations_option,
     json_flag,
+    match_audio_option,
+    match_audio_weight,
     seed_option,
     split_names,
 )
@@ -194,6 +196,7 @@ def benchmark(
             rich_help_panel=OUTPUT,
         ),
     ] = None,
+    match_audio: Annotated[float | None, match_audio_option(OUTPUT)] = None,
     finished_only: Annotated[
         bool,
         typer.Option(
@@ -227,6 +230,10 @@ def benchmark(
         "holdout": holdout,
         "match_motion": match_motion,
     }
+    if match_motion is not None:
+        settings["match_audio_weight"] = match_audio_weight(match_audio, True)
+    else:
+        match_audio_weight(match_audio, False)  # refuses --match-audio alone
     if source_minutes is not None:
         if data is not None:
             raise ConfigError(

@@ -8,7 +8,14 @@ from typing import Annotated
 import typer
 
 from personalize.cli.inputs import baseline_data, held_out_data, load_agent, load_data
-from personalize.cli.options import DATA, OUTPUT, AgentDir, json_flag
+from personalize.cli.options import (
+    DATA,
+    OUTPUT,
+    AgentDir,
+    json_flag,
+    match_audio_option,
+    match_audio_weight,
+)
 from personalize.cli.output import note, out, print_json, scores_table, spinner
 from personalize.errors import ConfigError, DataError
 
@@ -60,6 +67,7 @@ def generate(
             rich_help_panel=DATA,
         ),
     ] = None,
+    match_audio: Annotated[float | None, match_audio_option()] = None,
     as_json: Annotated[bool, json_flag("what was written")] = False,
 ) -> None:
     """Generate a speaker's gestures for a speech audio file."""
@@ -77,20 +85,20 @@ def generate(
     if fmt != "npz" and out_file.exists() and not out_file.is_dir():
         raise ConfigError(f"--format {fmt} writes a folder; {str(out_file)!r} is a file")
     size = parse_canvas(canvas)
+    audio_weight = match_audio_weight(match_audio, match_motion is not None)
     agent = load_agent(agent_dir)
     library = None
     if match_motion is not None:
         from personalize.matching import MotionLibrary
 
         agent.registry.get(speaker)  # an unknown speaker fails before the data is read
-        library = MotionLibrary.from_experience(load_data(match_motion, speaker, "train"))
+        train = load_data(match_motion, speaker, "train")
+        library = MotionLibrary.from_experience(train, audio_weight=audio_weight)
     with spinner("generating", not as_json):  # checks the speaker, then reads the audio
         poses = agent.generate(audio, speaker=speaker, motion_library=library)
         poses = poses.astype(np.float32)
     write_generated(poses, out_file, fmt, speaker=speaker, canvas=size)
-    matching = None
-    if library is not None:
-        matching = {"segment": library.segment, "candidates": len(library)}
+    matching = None if library is None else library.summary()
     result = {
         "out": str(out_file),
         "format": fmt,
@@ -197,6 +205,7 @@ def evaluate(
             rich_help_panel=OUTPUT,
         ),
     ] = False,
+    match_audio: Annotated[float | None, match_audio_option(OUTPUT)] = None,
     as_json: Annotated[bool, json_flag("the scores")] = False,
 ) -> None:
     """Score the agent on held-out test data, beside the trivial baselines.
@@ -209,6 +218,7 @@ def evaluate(
     from personalize.data.speaker_dir import list_speakers
     from personalize.matching import MotionLibrary
 
+    audio_weight = match_audio_weight(match_audio, match_motion)
     agent = load_agent(agent_dir)
     known = agent.registry.names()
     with spinner("loading test data", not as_json):
@@ -226,7 +236,7 @@ def evaluate(
                 )
     scores: dict[str, dict[str, float]] = {}
     table: dict[str, dict[str, dict[str, float]]] = {}
-    matching: dict[str, dict[str, int]] = {}
+    matching: dict[str, dict[str, float | int]] = {}
     for name, exp in tests.items():
         train = None  # the speaker's train split: for the baselines and for matching
         if baselines or match_motion:
@@ -238,8 +248,8 @@ def evaluate(
                 raise DataError(
                     f"--match-motion needs the train split of {name!r} in {str(data)!r}"
                 )
-            library = MotionLibrary.from_experience(train)
-            matching[name] = {"segment": library.segment, "candidates": len(library)}
+            library = MotionLibrary.from_experience(train, audio_weight=audio_weight)
+            matching[name] = library.summary()
         with spinner(f"evaluating {name}", not as_json):
             if baselines and train is not None:
                 try:

@@ -68,6 +68,18 @@ def license_option(help: str) -> OptionInfo:
     return typer.Option(help=help, rich_help_panel=DATA)
 
 
+def match_audio_option(panel: str | None = DATA) -> OptionInfo:
+    """``--match-audio WEIGHT``: the speech term of motion matching (None: the library's)."""
+    return typer.Option(
+        "--match-audio",
+        metavar="WEIGHT",
+        min=0.0,
+        help="With --match-motion: weight of the speech term of the matching cost (0: match "
+        "on poses only; default: personalize.matching.DEFAULT_AUDIO_WEIGHT).",
+        rich_help_panel=panel,
+    )
+
+
 # ------------------------------------------------------------------------------ value parsers
 
 
@@ -100,3 +112,16 @@ def parse_settings(items: list[str] | None) -> dict[str, Any]:
             value = raw
         settings[key.strip().replace("-", "_")] = value
     return settings
+
+
+def match_audio_weight(weight: float | None, matching: bool) -> float:
+    """The speech weight of motion matching that ``--match-audio`` asks for.
+
+    Raises:
+        ConfigError: ``--match-audio`` without ``--match-motion``.
+    """
+    from personalize.matching import DEFAULT_AUDIO_WEIGHT
+
+    if weight is not None and not matching:
+        raise ConfigError("--match-audio weighs speech in motion matching: add --match-motion")
+    return DEFAULT_AUDIO_WEIGHT if weight is None else weight

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from personalize.cli.inputs import load_agent
-from personalize.cli.options import AgentDir
+from personalize.cli.options import AgentDir, match_audio_option, match_audio_weight
 from personalize.cli.output import note
 from personalize.errors import ConfigError
 
@@ -35,8 +35,9 @@ def is_loopback(host: str) -> bool:
             return False
 
 
-def motion_libraries(agent, data: Path) -> dict[str, MotionLibrary]:
-    """A motion library for every served speaker whose train split is in ``data``.
+def motion_libraries(agent, data: Path, audio_weight: float) -> dict[str, MotionLibrary]:
+    """A motion library for every served speaker whose train split is in ``data``, with the
+    speech term of weight ``audio_weight`` in its cost.
 
     Speakers without one are served unmatched, with a note; none at all is an error, since
     the operator asked for matching.
@@ -57,7 +58,9 @@ def motion_libraries(agent, data: Path) -> dict[str, MotionLibrary]:
         if train is None:
             note(f"{speaker.name!r} is served unmatched: no {speaker.name}/train in {str(data)!r}")
         else:
-            libraries[speaker.name] = MotionLibrary.from_experience(train)
+            libraries[speaker.name] = MotionLibrary.from_experience(
+                train, audio_weight=audio_weight
+            )
     if not libraries:
         names = ", ".join(s.name for s in agent.speakers)
         raise ConfigError(
@@ -108,6 +111,7 @@ def serve(
             "stream is not matched).",
         ),
     ] = None,
+    match_audio: Annotated[float | None, match_audio_option(None)] = None,
 ) -> None:
     """Serve an agent's speakers live: a web page, a WebSocket stream and HTTP generation."""
     try:
@@ -127,8 +131,11 @@ def serve(
         max_upload_bytes=max_upload_mb * 1024 * 1024,
         max_stream_seconds=max_stream_minutes * 60,
     )
+    audio_weight = match_audio_weight(match_audio, match_motion is not None)
     agent = load_agent(agent_dir)
-    libraries = motion_libraries(agent, match_motion) if match_motion is not None else None
+    libraries = None
+    if match_motion is not None:
+        libraries = motion_libraries(agent, match_motion, audio_weight)
     app = create_app(agent, token=token, limits=limits, motion_libraries=libraries)
     where = f"http://{host}:{port}/" + (f"?token={token}" if token else "")
     typer.echo(f"serving {agent_dir} on {where} (Ctrl-C stops)", err=True)

@@ -334,6 +334,28 @@ class Experience:
             raise DataError(f"cannot join experiences of {self.speaker!r} and {other.speaker!r}")
         return Experience(self.speaker, self.clips + other.clips, source=self.source)
 
+    def audio_statistics(self, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+        """Per-band mean and standard deviation of every audio frame of every clip.
+
+        Args:
+            eps: floor of the standard deviation, so that a constant band z-normalizes to 0
+                instead of dividing by zero.
+
+        Returns:
+            ``(64,)`` float64 mean and ``(64,)`` float64 standard deviation.
+
+        Raises:
+            DataError: the experience has no audio frame.
+        """
+        count = sum(len(c.audio) for c in self.clips)
+        if count == 0:
+            raise DataError(f"experience of {self.speaker!r} has no audio frames")
+        total = sum(c.audio.astype(np.float64).sum(0) for c in self.clips)
+        squares = sum(np.square(c.audio.astype(np.float64)).sum(0) for c in self.clips)
+        mean = total / count
+        std = np.sqrt(np.maximum(squares / count - mean**2, 0.0))
+        return mean, np.maximum(std, eps)
+
     def all_poses(self) -> np.ndarray:
         """Every pose frame of every clip, ``(T, 52, 2)``."""
         if not self.clips:

@@ -189,7 +189,7 @@ def create_app(
         return JSONResponse(
             {"speaker": speaker, "fps": FPS, "frames": len(poses),
              "motion_matching": None if library is None else
-                 {"segment": library.segment, "candidates": len(library)},
+                 library.summary(),
              "poses": np.round(poses.astype(np.float64), 2).tolist()}
         )  # fmt: skip
 
