@@ -37,6 +37,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -194,6 +195,22 @@ class MotionLibrary:
     def __len__(self) -> int:
         return len(self.segments)
 
+    @cached_property
+    def _search(self) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """The candidates as :func:`match_motion` compares them, made once per library:
+        ``(K, D)`` float64 vectors, their squared norms, and the scales of the pose and speech
+        coordinates (both terms as mean squares over their coordinates, in units of their own
+        spread; 1 and 0 for a poses-only library, whose distance is the plain one)."""
+        poses = self.segments.reshape(len(self), -1).astype(np.float64)
+        if self.audio_weight == 0:
+            return poses, np.square(poses).sum(axis=1), 1.0, 0.0
+        spread = max(float(poses.var(axis=0).mean()), 1e-12)
+        pose_scale = 1.0 / np.sqrt(spread * poses.shape[1])
+        speech_scale = float(np.sqrt(self.audio_weight / (self.segment * N_MELS)))
+        speech = self.audio.reshape(len(self), -1).astype(np.float64)
+        vectors = np.concatenate([pose_scale * poses, speech_scale * speech], axis=1)
+        return vectors, np.square(vectors).sum(axis=1), pose_scale, speech_scale
+
     def summary(self) -> dict[str, float | int]:
         """What a report says of the library: segment length, candidates, speech weight."""
         return {"segment": self.segment, "candidates": len(self), "audio_weight": self.audio_weight}
@@ -295,22 +312,15 @@ def match_motion(
         starts.append(t - length)
 
     relative = batch[:, :, _JOINTS].astype(np.float64)  # (N, T, 48, 2)
-    lib = library.segments.reshape(len(library), -1).astype(np.float64)
     queries = np.stack([relative[:, s : s + length] for s in starts], axis=1)  # (N, S, L, 48, 2)
     flat = queries.reshape(n * len(starts), -1)
+    lib, lib_sq, pose_scale, speech_scale = library._search
     if library.audio_weight > 0:
-        # Both terms as mean squares over their coordinates, in units of their own spread.
-        pose_scale = 1.0 / np.sqrt(max(float(lib.var(axis=0).mean()), 1e-12) * lib.shape[1])
-        speech_scale = np.sqrt(library.audio_weight / (length * N_MELS))
         speech = _speech_queries(audio, (n, t), library)  # (N, T, 64)
         spoken = np.stack([speech[:, s : s + length] for s in starts], axis=1)
-        lib = np.concatenate(
-            [pose_scale * lib, speech_scale * library.audio.reshape(len(library), -1)], axis=1
-        )
         flat = np.concatenate(
             [pose_scale * flat, speech_scale * spoken.reshape(len(flat), -1)], axis=1
         )
-    lib_sq = np.square(lib).sum(axis=1)
     best = np.empty(len(flat), dtype=np.int64)
     for k in range(0, len(flat), _QUERY_CHUNK):
         chunk = flat[k : k + _QUERY_CHUNK]
