@@ -40,7 +40,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from personalize import Agent, synthetic  # noqa: E402
-from personalize.augment import AudioMasking  # noqa: E402
+from personalize.augment import AudioMasking, TimeStretch  # noqa: E402
 from personalize.continual import Task, score_learned  # noqa: E402
 from personalize.training import LoopPlugin, audio_statistics  # noqa: E402
 
@@ -153,6 +153,10 @@ _VARIANTS: dict[str, dict] = {
     # stroke at the wrong time costs more than a held pose
     "lr6-speaker-vel1": {**LR6_SPEAKER, "velocity_weight": 1.0},
     "lr6-speaker-vel3": {**LR6_SPEAKER, "velocity_weight": 3.0},
+    # twenty-first session: half of the speaker's windows slowed by up to 1.25 (TimeStretch, a
+    # loop plugin seeded with the learn's seed; its bounds under "time_stretch")
+    "lr6-speaker-stretch": {**LR6_SPEAKER, "time_stretch": {}},
+    "lr6-speaker-stretch1.5": {**LR6_SPEAKER, "time_stretch": {"max_rate": 1.5}},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
@@ -222,6 +226,9 @@ def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool =
         agent.model.generator.audio_mean.copy_(torch.from_numpy(mean))
         agent.model.generator.audio_std.copy_(torch.from_numpy(std))
     plugins = [] if masks is None else [AudioMasking(seed=seed, **masks)]
+    stretch = settings.pop("time_stretch", None)
+    if stretch is not None:
+        plugins.append(TimeStretch(seed=seed, **stretch))
     if spread is not None:
         plugins.append(SpreadMatching(spread))
     velocity = settings.pop("velocity_weight", None)

@@ -1,4 +1,4 @@
-"""Audio masking while training: SpecAugment's time and frequency masks as a loop plugin.
+"""Input augmentation while training, as loop plugins: audio masking and time stretching.
 
 Issue 11 found that every model memorizes what it is trained on (the source model fits its 20
 minutes to PCK 0.92 and scores 0.37 on held-out speech; an adapter fits its 2 minutes to 0.89)
@@ -14,6 +14,14 @@ labels and every other part of the batch are untouched, and the drawn batch itse
 changed in place (a bank may share its tensors). The plugin draws from its own seeded
 generator, restarted at every training run, so the loop's batch and noise draws are the same
 with it as without it and one instance gives every run it is passed to the same masks.
+
+:class:`TimeStretch` (twenty-first session) slows a random share of the new speaker's
+windows down: it takes a stretch of ``1/rate`` of the window (``rate`` uniform in
+1..``max_rate``, the start uniform) and resamples audio features, target poses and mode labels
+to the window's length, so the speaker's gestures are seen over speech of another tempo with
+the pairing kept. Only slowing is possible: a window holds no frames beyond its end, so a faster
+version would need longer windows than the bank draws. That biases the seen tempo towards
+slower motion (by at most ``(max_rate - 1) / 2`` on average over the stretched rows).
 """
 
 from __future__ import annotations
@@ -110,3 +118,104 @@ def mask_keep(
         hit = inside.any(dim=1)  # (B, size)
         keep &= ~(hit[:, :, None] if axis == 1 else hit[:, None, :])
     return keep
+
+
+class TimeStretchConfig(Settings):
+    """How often and how much the new speaker's windows are slowed."""
+
+    probability: float = Field(0.5, ge=0.0, le=1.0)
+    """Share of the current speaker's rows that are stretched."""
+    max_rate: float = Field(1.25, ge=1.0, le=2.0)
+    """Largest slowdown: 1.25 plays 80 % of a window over its whole length."""
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+
+
+class TimeStretch(LoopPlugin):
+    """Slows a share of the new speaker's training windows (see the module).
+
+    Only ``batch.current`` rows with a target are stretched (the speaker being learned);
+    replayed or remembered rows of other speakers are left as they are. Audio features and
+    text features are interpolated linearly in time, target poses too, mode labels take the
+    nearest frame's label.
+
+    Args:
+        probability, max_rate, seed: as :class:`TimeStretchConfig`.
+
+    Raises:
+        ConfigError: for a setting out of range, naming it.
+    """
+
+    needs_raw_audio = True
+
+    def __init__(self, *, probability: float = 0.5, max_rate: float = 1.25, seed: int = 0):
+        raw = dict(probability=probability, max_rate=max_rate, seed=seed)
+        try:
+            self.config = TimeStretchConfig(**raw)
+        except ValueError as error:
+            raise settings_error(error, "time stretch", raw) from None
+        self._rng = torch.Generator().manual_seed(self.config.seed)
+
+    def before_training(self, loop: GanLoop) -> None:
+        self._rng = torch.Generator().manual_seed(self.config.seed)
+
+    def transform_batch(self, loop: GanLoop, batch: Batch) -> Batch:
+        if batch.audio_features is not None:
+            raise ConfigError(
+                "time stretching needs the raw audio, but the batch carries cached audio-encoder "
+                "features; do not cache them (WindowBank.cache_audio_features) when stretching"
+            )
+        n = batch.speaker.shape[0]
+        draw = torch.rand(n, generator=self._rng)
+        rate = 1.0 + torch.rand(n, generator=self._rng) * (self.config.max_rate - 1.0)
+        start = torch.rand(n, generator=self._rng) * (1.0 - 1.0 / rate)
+        rows = (draw < self.config.probability) & batch.current.cpu()
+        if batch.target is None or not bool(rows.any()):
+            return batch
+        rows = rows.to(batch.audio.device)
+        start, rate = start.to(batch.audio.device), rate.to(batch.audio.device)
+
+        def stretched(x: torch.Tensor | None, nearest: bool = False) -> torch.Tensor | None:
+            if x is None:
+                return None
+            return torch.where(
+                rows.view(-1, *[1] * (x.dim() - 1)), stretch(x, start, rate, nearest), x
+            )
+
+        return replace(
+            batch,
+            audio=stretched(batch.audio),
+            target=stretched(batch.target),
+            modes=stretched(batch.modes, nearest=True),
+            text=stretched(batch.text),
+        )
+
+
+def stretch(
+    x: torch.Tensor, start: torch.Tensor, rate: torch.Tensor, nearest: bool = False
+) -> torch.Tensor:
+    """Each row of ``x`` (``(B, T)`` or ``(B, T, C)``) slowed by ``rate`` from ``start``.
+
+    Row b's output frame i shows the input at time ``(start[b] + (i + 0.5) / (T · rate[b]))``
+    of the window (times in window lengths, frame centres at ``(j + 0.5) / T``), linearly
+    interpolated between the two nearest frames, or the nearest frame with ``nearest``. The
+    same ``start`` and ``rate`` therefore align streams of different frame rates (audio at 100
+    frames a second, poses at 15). ``rate`` 1 and ``start`` 0 give ``x`` back.
+    """
+    b, t = x.shape[:2]
+    centres = (torch.arange(t, dtype=torch.float64, device=x.device) + 0.5) / t
+    times = start.double()[:, None] + centres[None, :] / rate.double()[:, None]  # (B, T)
+    position = (times * t - 0.5).clamp(0, t - 1)
+    if nearest:
+        index = position.round().long()
+        return torch.gather(x, 1, index if x.dim() == 2 else _expand(index, x))
+    low = position.floor().long().clamp(max=t - 1)
+    high = (low + 1).clamp(max=t - 1)
+    weight = (position - low).to(x.dtype)
+    if x.dim() == 2:
+        return torch.lerp(x.gather(1, low), x.gather(1, high), weight)
+    below, above = x.gather(1, _expand(low, x)), x.gather(1, _expand(high, x))
+    return torch.lerp(below, above, weight[..., None])
+
+
+def _expand(index: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return index[..., None].expand(-1, -1, *x.shape[2:])

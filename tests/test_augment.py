@@ -1,4 +1,5 @@
-"""Audio masking (personalize.augment): the masks it draws and how the loop applies them."""
+"""Input augmentation (personalize.augment): audio masks and time stretches, and how the loop
+applies them."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from personalize.augment import AudioMasking, AudioMaskingConfig, mask_keep
+from personalize.augment import AudioMasking, AudioMaskingConfig, TimeStretch, mask_keep, stretch
 from personalize.batching import WindowBank
 from personalize.errors import ConfigError
 from personalize.training import GanLoop, LoopConfig, LoopPlugin, pretrain
@@ -177,3 +178,62 @@ def test_one_instance_gives_every_training_run_the_same_masks(fresh):
 
     first, second = masked_audio(), masked_audio()
     assert all(torch.equal(a, b) for a, b in zip(first, second, strict=True))
+
+
+def test_stretch_by_hand():
+    x = torch.arange(8.0).view(1, 8)
+    one, zero = torch.tensor([1.0]), torch.tensor([0.0])
+    assert torch.equal(stretch(x, zero, one), x)
+    # rate 2 from the start: output frame i shows window time (i + 0.5) / 16, i.e. input
+    # position (i + 0.5) / 2 - 0.5 (clamped at 0): 0, 0.25, 0.75, 1.25, ...
+    halves = torch.tensor([[0.0, 0.25, 0.75, 1.25, 1.75, 2.25, 2.75, 3.25]])
+    assert torch.allclose(stretch(x, zero, torch.tensor([2.0])), halves)
+    labels = torch.tensor([[0, 0, 1, 1, 2, 2, 3, 3]])
+    # the second half, slowed twice: nearest labels of positions 3.75, 4.25, ... 7.25
+    assert stretch(labels, torch.tensor([0.5]), torch.tensor([2.0]), nearest=True).tolist() == [
+        [2, 2, 2, 2, 3, 3, 3, 3]
+    ]
+    # (B, T, C): every channel alike
+    many = torch.stack([x[0], 10 * x[0]], dim=-1)[None]
+    out = stretch(many, zero, torch.tensor([2.0]))
+    assert torch.allclose(out[..., 1], 10 * out[..., 0])
+
+
+def test_stretch_keeps_streams_of_different_frame_rates_aligned():
+    """Audio (100 frames/s) and poses (15 frames/s) of one window stretched with the same start
+    and rate still show the same moment: a stream holding its own frame times gives back, at
+    every output frame, the time that frame now shows."""
+    start, rate = torch.tensor([0.1, 0.0]), torch.tensor([1.2, 1.5])
+    for t in (427, 64):
+        times = ((torch.arange(t) + 0.5) / t).repeat(2, 1)
+        out = stretch(times.double(), start, rate)
+        wanted = start.double()[:, None] + ((torch.arange(t) + 0.5) / t).double() / rate[:, None]
+        inner = slice(1, -1)  # the first frame of a window starting at 0 clamps to frame 0
+        assert torch.allclose(out[:, inner], wanted[:, inner], atol=1e-9)
+
+
+def test_time_stretch_changes_only_the_current_speakers_rows(fresh):
+    model, bank = fresh
+    batch = bank.sample(8, torch.Generator().manual_seed(0))
+    current = torch.tensor([True, False] * 4)
+    batch = replace(batch, current=current)
+    loop = GanLoop(model, LoopConfig(iterations=1, batch_size=8), lambda loop: batch)
+    out = TimeStretch(probability=1.0, max_rate=1.5, seed=0).transform_batch(loop, batch)
+    for row in range(8):
+        same = torch.equal(out.audio[row], batch.audio[row])
+        assert same == (not current[row])
+        assert torch.equal(out.target[row], batch.target[row]) == same
+        # labels are the row's own labels, moved in time
+        assert set(out.modes[row].tolist()) <= set(batch.modes[row].tolist())
+    assert torch.equal(out.speaker, batch.speaker) and torch.equal(out.current, current)
+    never = TimeStretch(probability=0.0).transform_batch(loop, batch)
+    assert torch.equal(never.audio, batch.audio) and torch.equal(never.target, batch.target)
+    cached = replace(batch, audio_features=torch.zeros(8, 8, 64))
+    with pytest.raises(ConfigError, match="cached audio-encoder features"):
+        TimeStretch().transform_batch(loop, cached)
+
+
+@pytest.mark.parametrize("bad", [{"probability": 1.5}, {"max_rate": 0.9}, {"seed": -1}])
+def test_bad_stretch_settings_are_refused_by_name(bad):
+    with pytest.raises(ConfigError, match=next(iter(bad))):
+        TimeStretch(**bad)
