@@ -157,6 +157,9 @@ _VARIANTS: dict[str, dict] = {
     # loop plugin seeded with the learn's seed; its bounds under "time_stretch")
     "lr6-speaker-stretch": {**LR6_SPEAKER, "time_stretch": {}},
     "lr6-speaker-stretch1.5": {**LR6_SPEAKER, "time_stretch": {"max_rate": 1.5}},
+    # the control: the plugin with nothing stretched, so that the encoder runs on raw audio
+    # at every step as in the two above (no cached encoder features) and only stretching differs
+    "lr6-speaker-stretch-p0": {**LR6_SPEAKER, "time_stretch": {"probability": 0.0}},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
