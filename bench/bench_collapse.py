@@ -8,7 +8,8 @@ yet learned the gestures it was shown) from a generalization limit (it has, but 
 from new speech which gesture comes). Each ``--variant`` overrides strategy settings
 (``name:key=value;key=value``, values in JSON), e.g. ``adv1:adv_weight=1.0``; the key
 ``audio_masking`` takes :class:`personalize.augment.AudioMasking`'s bounds as a JSON object
-instead and masks the audio while learning (seeded with ``--seed``).
+instead and masks the audio while learning (seeded with ``--seed``), and ``time_stretch`` takes
+:class:`personalize.augment.TimeStretch`'s (``stretch:time_stretch={}`` for its defaults).
 
 Usage::
 
@@ -35,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import default_source, saved_source  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
-from personalize.augment import AudioMasking  # noqa: E402
+from personalize.augment import AudioMasking, TimeStretch  # noqa: E402
 from personalize.baselines import baseline_scores  # noqa: E402
 from personalize.evaluation import evaluate_model  # noqa: E402
 from personalize.training import LoopPlugin  # noqa: E402
@@ -117,8 +118,10 @@ def main() -> None:
             agent = new_source()
             plugin = SplitCheckpoints(at, {"test": target.test, "train": train}, agent.stats, name)
             settings = dict(settings)
-            masks = settings.pop("audio_masking", None)  # a loop plugin, not a setting
-            masking = [] if masks is None else [AudioMasking(seed=args.seed, **masks)]
+            augment = []  # loop plugins, not settings
+            for key, kind in (("audio_masking", AudioMasking), ("time_stretch", TimeStretch)):
+                if key in settings:
+                    augment.append(kind(seed=args.seed, **settings.pop(key)))
             start = time.perf_counter()
             agent.learn_speaker(
                 target.name,
@@ -126,7 +129,7 @@ def main() -> None:
                 strategy=args.strategy,
                 holdout=0.0,
                 seed=args.seed,
-                plugins=[*masking, plugin],
+                plugins=[*augment, plugin],
                 **{"iterations": max(at), **settings},
             )
             print(f"# {speaker} {name}: {time.perf_counter() - start:.0f} s", flush=True)
