@@ -28,11 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from personalize.agent import Agent
-from personalize.benchmark.protocol import (
-    BenchmarkConfig,
-    load_benchmark_data,
-    matched_source_scores,
-)
+from personalize.benchmark.protocol import BenchmarkConfig, add_source_matched, load_benchmark_data
 from personalize.benchmark.report import write_report
 from personalize.continual import R_METRICS, r_matrices
 from personalize.data.experience import WINDOW
@@ -125,12 +121,7 @@ def rematch_run(
     for seed in seeds:
         path = run / "baselines" / f"seed{seed}.json"
         if path.is_file():  # the run's baselines, and the source matched as the cells are
-            record = json.loads(path.read_text())
-            for name, train, test in data.targets:
-                subset = train.subset(minutes=config.minutes, seed=seed)
-                scores = matched_source_scores(config, source, subset, test)
-                record["scores"][name]["source_matched"] = scores
-            record["matching"] = {"segment": segment, "audio_weight": audio_weight}
+            record = add_source_matched(json.loads(path.read_text()), config, data, source, seed)
             (out / "baselines").mkdir(exist_ok=True)
             (out / "baselines" / path.name).write_text(json.dumps(record, indent=2))
             baselines.append(record)

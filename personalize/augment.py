@@ -36,6 +36,38 @@ from personalize.errors import ConfigError
 from personalize.training import GanLoop, LoopPlugin, Settings, settings_error
 
 
+class _SeededAugmentation(LoopPlugin):
+    """What both augmentations share: bounded settings (``Config``), a random stream of their
+    own, restarted at every training run, and the raw audio of every batch.
+
+    Every training run starts the stream again, so that one instance passed to several learns
+    gives each the draws a fresh instance would (same seed, same model), and the loop's own
+    batch and noise draws are the same with the plugin as without it.
+    """
+
+    Config: type[Settings]
+    label: str  # what the plugin does, for messages: "audio masking"
+
+    needs_raw_audio = True  # strategies then leave the encoder's features uncached
+
+    def __init__(self, **raw) -> None:
+        try:
+            self.config = self.Config(**raw)
+        except ValueError as error:
+            raise settings_error(error, self.label, raw) from None
+        self._rng = torch.Generator().manual_seed(self.config.seed)
+
+    def before_training(self, loop: GanLoop) -> None:
+        self._rng = torch.Generator().manual_seed(self.config.seed)
+
+    def _require_raw_audio(self, batch: Batch) -> None:
+        if batch.audio_features is not None:
+            raise ConfigError(
+                f"{self.label} needs the raw audio, but the batch carries cached audio-encoder "
+                "features; do not cache them (WindowBank.cache_audio_features) with this plugin"
+            )
+
+
 class AudioMaskingConfig(Settings):
     """Bounds of the masks (SpecAugment's T, m_T, F, m_F)."""
 
@@ -48,7 +80,7 @@ class AudioMaskingConfig(Settings):
     seed: int = Field(0, ge=0, le=2**63 - 1)
 
 
-class AudioMasking(LoopPlugin):
+class AudioMasking(_SeededAugmentation):
     """Masks time runs and mel bands of every training window's audio (see the module).
 
     Args:
@@ -59,6 +91,8 @@ class AudioMasking(LoopPlugin):
         ConfigError: for a bound out of range, naming it.
     """
 
+    Config, label = AudioMaskingConfig, "audio masking"
+
     def __init__(
         self,
         *,
@@ -68,27 +102,11 @@ class AudioMasking(LoopPlugin):
         freq_width: int = 8,
         seed: int = 0,
     ):
-        raw = dict(time_masks=time_masks, time_width=time_width, freq_masks=freq_masks,
-                   freq_width=freq_width, seed=seed)  # fmt: skip
-        try:
-            self.config = AudioMaskingConfig(**raw)
-        except ValueError as error:
-            raise settings_error(error, "audio masking", raw) from None
-        self._rng = torch.Generator().manual_seed(self.config.seed)
-
-    needs_raw_audio = True  # strategies then leave the encoder's features uncached
-
-    def before_training(self, loop: GanLoop) -> None:
-        # Every training run starts the masks' stream again, so that one instance passed to
-        # several learns gives each the masks a fresh instance would (same seed, same model).
-        self._rng = torch.Generator().manual_seed(self.config.seed)
+        super().__init__(time_masks=time_masks, time_width=time_width, freq_masks=freq_masks,
+                         freq_width=freq_width, seed=seed)  # fmt: skip
 
     def transform_batch(self, loop: GanLoop, batch: Batch) -> Batch:
-        if batch.audio_features is not None:
-            raise ConfigError(
-                "audio masking needs the raw audio, but the batch carries cached audio-encoder "
-                "features; do not cache them (WindowBank.cache_audio_features) when masking"
-            )
+        self._require_raw_audio(batch)
         fill = loop.model.generator.audio_mean.to(batch.audio.dtype)
         keep = mask_keep(batch.audio.shape, self.config, self._rng).to(batch.audio.device)
         return replace(batch, audio=torch.where(keep, batch.audio, fill))
@@ -130,7 +148,7 @@ class TimeStretchConfig(Settings):
     seed: int = Field(0, ge=0, le=2**63 - 1)
 
 
-class TimeStretch(LoopPlugin):
+class TimeStretch(_SeededAugmentation):
     """Slows a share of the new speaker's training windows (see the module).
 
     Only ``batch.current`` rows with a target are stretched (the speaker being learned);
@@ -145,25 +163,13 @@ class TimeStretch(LoopPlugin):
         ConfigError: for a setting out of range, naming it.
     """
 
-    needs_raw_audio = True
+    Config, label = TimeStretchConfig, "time stretching"
 
     def __init__(self, *, probability: float = 0.5, max_rate: float = 1.25, seed: int = 0):
-        raw = dict(probability=probability, max_rate=max_rate, seed=seed)
-        try:
-            self.config = TimeStretchConfig(**raw)
-        except ValueError as error:
-            raise settings_error(error, "time stretch", raw) from None
-        self._rng = torch.Generator().manual_seed(self.config.seed)
-
-    def before_training(self, loop: GanLoop) -> None:
-        self._rng = torch.Generator().manual_seed(self.config.seed)
+        super().__init__(probability=probability, max_rate=max_rate, seed=seed)
 
     def transform_batch(self, loop: GanLoop, batch: Batch) -> Batch:
-        if batch.audio_features is not None:
-            raise ConfigError(
-                "time stretching needs the raw audio, but the batch carries cached audio-encoder "
-                "features; do not cache them (WindowBank.cache_audio_features) when stretching"
-            )
+        self._require_raw_audio(batch)
         n = batch.speaker.shape[0]
         draw = torch.rand(n, generator=self._rng)
         rate = 1.0 + torch.rand(n, generator=self._rng) * (self.config.max_rate - 1.0)

@@ -95,8 +95,7 @@ class MotionLibrary:
                 f"K >= 1; got {self.segments.shape}"
             )
         weight = self.audio_weight
-        if isinstance(weight, bool) or not np.isfinite(weight) or weight < 0:
-            raise ConfigError(f"the matching audio weight must be a number >= 0, got {weight!r}")
+        _check_audio_weight(weight)
         if weight == 0:
             return
         audio_shape = (len(self.segments), self.segment, N_MELS)
@@ -175,10 +174,7 @@ class MotionLibrary:
         """
         clips = [clip.poses for clip in experience.clips]
         poses_only = cls.from_poses(clips, segment, speaker=experience.speaker)
-        if isinstance(audio_weight, bool) or not np.isfinite(audio_weight) or audio_weight < 0:
-            raise ConfigError(
-                f"the matching audio weight must be a number >= 0, got {audio_weight!r}"
-            )
+        _check_audio_weight(audio_weight)  # before the speech is pooled for nothing
         if audio_weight == 0:
             return poses_only
         mean, std = experience.audio_statistics(AUDIO_EPS)
@@ -226,6 +222,12 @@ class MotionLibrary:
                 f"the motion library holds the recordings of {self.speaker!r}, not of "
                 f"{speaker!r}; build it from the training data of {speaker!r}"
             )
+
+
+def _check_audio_weight(weight: float) -> None:
+    """Refuse a speech weight that is not a finite number >= 0 (ConfigError, naming it)."""
+    if isinstance(weight, bool) or not np.isfinite(weight) or weight < 0:
+        raise ConfigError(f"the matching audio weight must be a number >= 0, got {weight!r}")
 
 
 def frame_audio(audio: np.ndarray, frames: int) -> np.ndarray:

@@ -215,7 +215,6 @@ def test_motion_matching_changes_the_scores_and_not_the_training(small_run, tmp_
 
 def test_matching_records_its_speech_weight_and_old_runs_read_as_poses_only():
     from personalize.benchmark.protocol import _shared
-    from personalize.matching import DEFAULT_AUDIO_WEIGHT
 
     assert BenchmarkConfig(match_motion=10).match_audio_weight == DEFAULT_AUDIO_WEIGHT
     assert BenchmarkConfig(match_motion=10, match_audio_weight=0).match_audio_weight == 0

@@ -275,12 +275,7 @@ def _baselines(config: BenchmarkConfig, data: BenchmarkData, out: Path, seed: in
         record = {"format": BASELINE_FORMAT, "seed": seed, "minutes": config.minutes,
                   "speakers": [n for n, _, _ in data.targets], "scores": scores}  # fmt: skip
     if matching is not None:
-        for name, train, test in data.targets:
-            subset = train.subset(minutes=config.minutes, seed=seed)
-            record["scores"][name]["source_matched"] = matched_source_scores(
-                config, source, subset, test
-            )
-        record["matching"] = matching
+        add_source_matched(record, config, data, source, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_json(path, record)
     return record
@@ -291,6 +286,21 @@ def _matching(config: BenchmarkConfig) -> dict | None:
     if config.match_motion is None:
         return None
     return {"segment": config.match_motion, "audio_weight": config.match_audio_weight}
+
+
+def add_source_matched(
+    record: dict, config: BenchmarkConfig, data: BenchmarkData, source, seed: int
+) -> dict:
+    """Add the ``source_matched`` baseline of every target to a seed's baseline ``record``
+    (:func:`matched_source_scores` on the seed's subset) and the matching settings it was
+    made with; returns ``record``, changed in place."""
+    for name, train, test in data.targets:
+        subset = train.subset(minutes=config.minutes, seed=seed)
+        record["scores"][name]["source_matched"] = matched_source_scores(
+            config, source, subset, test
+        )
+    record["matching"] = _matching(config)
+    return record
 
 
 def matched_source_scores(

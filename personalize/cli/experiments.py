@@ -230,10 +230,9 @@ def benchmark(
         "holdout": holdout,
         "match_motion": match_motion,
     }
+    audio_weight = match_audio_weight(match_audio, match_motion is not None)  # refuses it alone
     if match_motion is not None:
-        settings["match_audio_weight"] = match_audio_weight(match_audio, True)
-    else:
-        match_audio_weight(match_audio, False)  # refuses --match-audio alone
+        settings["match_audio_weight"] = audio_weight
     if source_minutes is not None:
         if data is not None:
             raise ConfigError(
