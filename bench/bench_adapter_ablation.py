@@ -40,7 +40,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from personalize import Agent, synthetic  # noqa: E402
-from personalize.augment import AudioMasking, TimeStretch  # noqa: E402
+from personalize.augment import AudioMasking, RandomCrop, TimeStretch  # noqa: E402
 from personalize.continual import Task, score_learned  # noqa: E402
 from personalize.training import LoopPlugin, audio_statistics  # noqa: E402
 
@@ -160,6 +160,13 @@ _VARIANTS: dict[str, dict] = {
     # the control: the plugin with nothing stretched, so that the encoder runs on raw audio
     # at every step as in the two above (no cached encoder features) and only stretching differs
     "lr6-speaker-stretch-p0": {**LR6_SPEAKER, "time_stretch": {"probability": 0.0}},
+    # twenty-third session: half of the batches cut to 48 (or 32) frames at a random start per
+    # row (RandomCrop, a loop plugin seeded with the learn's seed; its bounds under
+    # "random_crop"), so that the 28 windows are seen at many alignments, tempo kept; the
+    # cached encoder features are cut too, so no control is needed (probability 0 is the default)
+    "lr6-speaker-crop": {**LR6_SPEAKER, "random_crop": {}},
+    "lr6-speaker-crop32": {**LR6_SPEAKER, "random_crop": {"frames": 32}},
+    "lr6-speaker-crop-p1": {**LR6_SPEAKER, "random_crop": {"probability": 1.0}},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
@@ -232,6 +239,9 @@ def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool =
     stretch = settings.pop("time_stretch", None)
     if stretch is not None:
         plugins.append(TimeStretch(seed=seed, **stretch))
+    cut = settings.pop("random_crop", None)
+    if cut is not None:
+        plugins.append(RandomCrop(seed=seed, **cut))
     if spread is not None:
         plugins.append(SpreadMatching(spread))
     velocity = settings.pop("velocity_weight", None)

@@ -8,8 +8,9 @@ yet learned the gestures it was shown) from a generalization limit (it has, but 
 from new speech which gesture comes). Each ``--variant`` overrides strategy settings
 (``name:key=value;key=value``, values in JSON), e.g. ``adv1:adv_weight=1.0``; the key
 ``audio_masking`` takes :class:`personalize.augment.AudioMasking`'s bounds as a JSON object
-instead and masks the audio while learning (seeded with ``--seed``), and ``time_stretch`` takes
-:class:`personalize.augment.TimeStretch`'s (``stretch:time_stretch={}`` for its defaults).
+instead and masks the audio while learning (seeded with ``--seed``), ``time_stretch`` takes
+:class:`personalize.augment.TimeStretch`'s (``stretch:time_stretch={}`` for its defaults), and
+``random_crop`` :class:`personalize.augment.RandomCrop`'s (``crop:random_crop={}``).
 
 Usage::
 
@@ -36,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import default_source, saved_source  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
-from personalize.augment import AudioMasking, TimeStretch  # noqa: E402
+from personalize.augment import AudioMasking, RandomCrop, TimeStretch  # noqa: E402
 from personalize.baselines import baseline_scores  # noqa: E402
 from personalize.evaluation import evaluate_model  # noqa: E402
 from personalize.training import LoopPlugin  # noqa: E402
@@ -119,7 +120,11 @@ def main() -> None:
             plugin = SplitCheckpoints(at, {"test": target.test, "train": train}, agent.stats, name)
             settings = dict(settings)
             augment = []  # loop plugins, not settings
-            for key, kind in (("audio_masking", AudioMasking), ("time_stretch", TimeStretch)):
+            for key, kind in (
+                ("audio_masking", AudioMasking),
+                ("time_stretch", TimeStretch),
+                ("random_crop", RandomCrop),
+            ):
                 if key in settings:
                     augment.append(kind(seed=args.seed, **settings.pop(key)))
             start = time.perf_counter()

@@ -1,4 +1,5 @@
-"""Input augmentation while training, as loop plugins: audio masking and time stretching.
+"""Input augmentation while training, as loop plugins: audio masking, time stretching and
+random cropping.
 
 Issue 11 found that every model memorizes what it is trained on (the source model fits its 20
 minutes to PCK 0.92 and scores 0.37 on held-out speech; an adapter fits its 2 minutes to 0.89)
@@ -22,6 +23,16 @@ to the window's length, so the speaker's gestures are seen over speech of anothe
 the pairing kept. Only slowing is possible: a window holds no frames beyond its end, so a faster
 version would need longer windows than the bank draws. That biases the seen tempo towards
 slower motion (by at most ``(max_rate - 1) / 2`` on average over the stretched rows).
+
+:class:`RandomCrop` (twenty-third session) cuts a share of the training batches to ``frames``
+pose frames, each row at its own uniformly drawn start, with the audio (or the cached encoder
+features), target poses, mode labels and text of the same span. A 2-minute subset is 28 whole
+windows, so without it the generator sees each recording at one alignment only; a crop shows
+the same speech and motion at many alignments and never changes their tempo or the lag between
+them, which time stretching does. One batch has one length, so a crop takes every row of the
+batch (replayed rows of other speakers too) and the generator produces ``frames`` frames for it
+(:attr:`personalize.batching.Batch.frames`). With cached encoder features (a frozen encoder)
+their frames are cut instead of the audio being re-encoded, so the encoder saw the whole window.
 """
 
 from __future__ import annotations
@@ -32,6 +43,8 @@ import torch
 from pydantic import Field
 
 from personalize.batching import Batch
+from personalize.data.audio import AUDIO_FPS, audio_frames_for
+from personalize.data.poses import FPS
 from personalize.errors import ConfigError
 from personalize.training import GanLoop, LoopPlugin, Settings, settings_error
 
@@ -225,3 +238,84 @@ def stretch(
 
 def _expand(index: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return index[..., None].expand(-1, -1, *x.shape[2:])
+
+
+class RandomCropConfig(Settings):
+    """How often and how short the training batches are cut."""
+
+    frames: int = Field(48, ge=8, le=1024)
+    """Pose frames a cut batch covers (48 of the 64-frame window: 3.2 s of 4.3 s)."""
+    probability: float = Field(0.5, ge=0.0, le=1.0)
+    """Share of the batches that are cut (the others keep the model's window, the length that
+    generation uses)."""
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+
+
+class RandomCrop(_SeededAugmentation):
+    """Cuts a share of the training batches to a shorter span at a random start per row (see
+    the module).
+
+    Args:
+        frames, probability, seed: as :class:`RandomCropConfig`.
+
+    Raises:
+        ConfigError: for a setting out of range, naming it, and at the first batch when
+            ``frames`` is not shorter than the batch's windows.
+    """
+
+    Config, label = RandomCropConfig, "random cropping"
+    needs_raw_audio = False  # cached encoder features are cut like the audio
+
+    def __init__(self, *, frames: int = 48, probability: float = 0.5, seed: int = 0):
+        super().__init__(frames=frames, probability=probability, seed=seed)
+
+    def transform_batch(self, loop: GanLoop, batch: Batch) -> Batch:
+        length = self.config.frames
+        window = batch.frames or loop.model.generator.config.window
+        if length >= window:
+            raise ConfigError(
+                f"random cropping to {length} frames needs windows longer than that; the "
+                f"batch's windows have {window} frames"
+            )
+        n = len(batch)
+        cut = float(torch.rand((), generator=self._rng)) < self.config.probability
+        starts = torch.randint(0, window - length + 1, (n,), generator=self._rng)
+        if not cut:
+            return batch
+        return crop(batch, starts, length, window)
+
+
+def crop(batch: Batch, starts: torch.Tensor, length: int, window: int) -> Batch:
+    """Row b of ``batch`` cut to pose frames ``[starts[b], starts[b] + length)`` of its
+    ``window`` frames, every stream with it.
+
+    Audio frames follow the data layer's rule for a span (``personalize.data.experience.
+    audio_span``: first frame ``round(start · 100 / 15)``, ``audio_frames_for(length)`` frames),
+    so a cut window holds exactly the audio that a window of ``length`` frames cut from the
+    recording at that start would.
+    """
+    device = batch.audio.device
+    starts = starts.to(device)
+    poses = starts[:, None] + torch.arange(length, device=device)  # (B, length)
+    n_audio = audio_frames_for(length, FPS)
+    first = torch.round(starts.double() * AUDIO_FPS / FPS).long()
+    first = first.clamp(max=batch.audio.shape[1] - n_audio)
+    audio = first[:, None] + torch.arange(n_audio, device=device)
+
+    def along_time(x: torch.Tensor | None, index: torch.Tensor) -> torch.Tensor | None:
+        if x is None:
+            return None
+        return torch.gather(x, 1, index if x.dim() == 2 else _expand(index, x))
+
+    features = batch.audio_features
+    if features is not None:  # (B, hidden, T): time is the last axis
+        features = along_time(features.transpose(1, 2), poses).transpose(1, 2)
+    return replace(
+        batch,
+        audio=along_time(batch.audio, audio),
+        target=along_time(batch.target, poses),
+        modes=along_time(batch.modes, poses),
+        text=along_time(batch.text, poses),
+        audio_features=features,
+        frames=length,
+    )

@@ -54,6 +54,8 @@ class Batch:
         text: ``(B, T, D)`` text features or None.
         audio_features: ``(B, hidden, T)`` the frozen audio encoder's output for ``audio``,
             when the bank cached it (:meth:`WindowBank.cache_audio_features`), else None.
+        frames: pose frames the rows cover, when a plugin cut them shorter than the model's
+            window (:class:`personalize.augment.RandomCrop`); None: the model's window.
     """
 
     audio: torch.Tensor
@@ -64,6 +66,7 @@ class Batch:
     current: torch.Tensor
     text: torch.Tensor | None = None
     audio_features: torch.Tensor | None = None
+    frames: int | None = None
 
     @property
     def real(self) -> torch.Tensor:
@@ -94,6 +97,7 @@ class Batch:
             current=self.current[rows],
             text=pick(self.text),
             audio_features=pick(self.audio_features),
+            frames=self.frames,
         )
 
     def shard(self, rank: int, world: int) -> Batch:
@@ -110,7 +114,8 @@ _FIELDS = ("audio", "target", "speaker", "modes", "adversarial", "current", "tex
 
 
 def merge_batches(parts: list[Batch]) -> Batch:
-    """Concatenate batches; targets/modes/text must be present in all parts or in none."""
+    """Concatenate batches; targets/modes/text must be present in all parts or in none, and
+    every part must cover the same number of frames."""
 
     def cat(name: str) -> torch.Tensor | None:
         values = [getattr(p, name) for p in parts]
@@ -120,7 +125,11 @@ def merge_batches(parts: list[Batch]) -> Batch:
             raise ValueError(f"cannot merge batches where only some have {name!r}")
         return torch.cat(values)
 
-    return Batch(**{name: cat(name) for name in _FIELDS})
+    frames = {p.frames for p in parts}
+    if len(frames) > 1:
+        lengths = sorted(frames, key=str)
+        raise ValueError(f"cannot merge batches of different lengths: frames {lengths}")
+    return Batch(**{name: cat(name) for name in _FIELDS}, frames=frames.pop() if frames else None)
 
 
 class WindowBank:

@@ -528,8 +528,9 @@ class GanLoop:
             # alignment compares like with like.
             extra["modes"] = torch.where(batch.adversarial[:, None], batch.modes, -1)
         poses, logits, acts = module(
-            batch.audio, batch.speaker, batch.text, noise, with_activations=True, **extra
-        )
+            batch.audio, batch.speaker, batch.text, noise, frames=batch.frames,
+            with_activations=True, **extra,
+        )  # fmt: skip
         return GeneratorOutput(poses, logits, acts, noise)
 
     def _local(self, batch: Batch, noise: torch.Tensor | None):

@@ -43,6 +43,7 @@ def replay_alignment_loss(
     speaker: torch.Tensor,
     text: torch.Tensor | None = None,
     noise: torch.Tensor | None = None,
+    frames: int | None = None,
 ) -> torch.Tensor:
     """L_RA = mean((G_j(X, e) − G_{j-1}(X, e))²), gradients only into ``current``.
 
@@ -53,10 +54,11 @@ def replay_alignment_loss(
         speaker: ``(B,)`` old speaker rows e.
         text: optional ``(B, T, D)`` text features.
         noise: optional ``(B, noise_dim)`` noise, fed to both generators.
+        frames: pose frames the inputs cover (None: the model's window).
     """
     with torch.no_grad():
-        target = previous(audio, speaker, text, noise)[0]
-    return F.mse_loss(current(audio, speaker, text, noise)[0], target)
+        target = previous(audio, speaker, text, noise, frames)[0]
+    return F.mse_loss(current(audio, speaker, text, noise, frames)[0], target)
 
 
 class ReplayAlignment(LoopPlugin):
@@ -72,8 +74,9 @@ class ReplayAlignment(LoopPlugin):
             return {}
         rows = random_rows(self.old_rows, len(batch), loop.sampler).to(batch.audio.device)
         loss = replay_alignment_loss(
-            loop.generator, self.previous, batch.audio, rows, batch.text, output.noise
-        )
+            loop.generator, self.previous, batch.audio, rows, batch.text, output.noise,
+            batch.frames,
+        )  # fmt: skip
         return {"ra": self.weight * loss}
 
 

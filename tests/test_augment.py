@@ -1,5 +1,5 @@
-"""Input augmentation (personalize.augment): audio masks and time stretches, and how the loop
-applies them."""
+"""Input augmentation (personalize.augment): audio masks, time stretches and random crops, and
+how the loop applies them."""
 
 from __future__ import annotations
 
@@ -10,8 +10,17 @@ import numpy as np
 import pytest
 import torch
 
-from personalize.augment import AudioMasking, AudioMaskingConfig, TimeStretch, mask_keep, stretch
-from personalize.batching import WindowBank
+from personalize.augment import (
+    AudioMasking,
+    AudioMaskingConfig,
+    RandomCrop,
+    TimeStretch,
+    crop,
+    mask_keep,
+    stretch,
+)
+from personalize.batching import WindowBank, merge_batches
+from personalize.data.experience import audio_span
 from personalize.errors import ConfigError
 from personalize.training import GanLoop, LoopConfig, LoopPlugin, pretrain
 
@@ -237,3 +246,71 @@ def test_time_stretch_changes_only_the_current_speakers_rows(fresh):
 def test_bad_stretch_settings_are_refused_by_name(bad):
     with pytest.raises(ConfigError, match=next(iter(bad))):
         TimeStretch(**bad)
+
+
+def test_crop_cuts_every_stream_at_the_data_layers_span(fresh, tiny_corpus):
+    """A cut row is what the data layer gives for a window of that length at that start."""
+    model, bank = fresh
+    exp = tiny_corpus.source.train.subset(minutes=1, seed=0)
+    clip = exp.clips[0]  # the bank's window 0 is its first 64 frames
+    assert clip.num_frames >= 64
+    batch = bank.take(torch.tensor([0, 0, 0]))
+    features = torch.arange(3 * 5 * 64, dtype=torch.float32).view(3, 5, 64)
+    batch = replace(batch, audio_features=features)
+    starts = torch.tensor([0, 7, 16])
+    out = crop(batch, starts, 48, 64)
+    assert out.frames == 48 and out.audio.shape == (3, 320, batch.audio.shape[2])
+    for b, s in enumerate(starts.tolist()):
+        assert np.array_equal(out.audio[b].numpy(), audio_span(clip.audio, s, 48))
+        assert torch.equal(out.target[b], batch.target[b, s : s + 48])
+        assert torch.equal(out.modes[b], batch.modes[b, s : s + 48])
+        assert torch.equal(out.audio_features[b], features[b, :, s : s + 48])
+    assert torch.equal(out.speaker, batch.speaker) and torch.equal(out.current, batch.current)
+
+
+def test_random_crop_cuts_a_share_of_the_batches_and_refuses_a_length_it_cannot_cut(fresh):
+    model, bank = fresh
+    batch = bank.sample(8, torch.Generator().manual_seed(0))
+    loop = GanLoop(model, LoopConfig(iterations=1, batch_size=8), lambda loop: batch)
+    always = RandomCrop(frames=40, probability=1.0, seed=0)
+    outs = [always.transform_batch(loop, batch) for _ in range(4)]
+    assert all(o.frames == 40 and o.target.shape[1] == 40 for o in outs)
+    assert len({tuple(o.target[:, 0, 0].tolist()) for o in outs}) > 1  # starts are drawn
+    never = RandomCrop(probability=0.0).transform_batch(loop, batch)
+    assert never is batch
+    some = RandomCrop(probability=0.5, seed=0)
+    cut = [some.transform_batch(loop, batch).frames == 48 for _ in range(40)]
+    assert 5 < sum(cut) < 35
+    with pytest.raises(ConfigError, match="64 frames"):
+        RandomCrop(frames=64).transform_batch(loop, batch)
+    for bad in ({"frames": 4}, {"probability": -0.1}, {"seed": -1}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            RandomCrop(**bad)
+    with pytest.raises(ValueError, match="different lengths"):
+        merge_batches([outs[0], batch])
+
+
+@pytest.mark.parametrize("strategy", ["adapter", "cdiffgan", "mergan-ra", "diffgan"])
+def test_strategies_learn_on_cropped_batches(tiny_agent, tiny_corpus, strategy):
+    """The generator makes the cut length and every strategy's terms take it; cached encoder
+    features stay cached (they are cut too)."""
+    target = tiny_corpus.targets[0]
+    subset = target.train.subset(minutes=1, seed=0)
+
+    class _Lengths(LoopPlugin):
+        def __init__(self):
+            self.seen: list[tuple[int | None, bool]] = []
+
+        def before_g_step(self, loop):
+            self.seen.append((loop.batch.frames, loop.batch.audio_features is not None))
+
+    lengths = _Lengths()
+    agent = copy.deepcopy(tiny_agent)
+    cut = RandomCrop(frames=40, probability=1.0)
+    agent.learn_speaker(target.name, subset, strategy=strategy, seed=0, holdout=0.0,
+                        iterations=6, plugins=[cut, lengths])  # fmt: skip
+    assert lengths.seen and all(frames == 40 for frames, _ in lengths.seen)
+    if strategy == "adapter":
+        assert all(cached for _, cached in lengths.seen)
+    poses = agent.generate(features=target.test.clips[0].audio, speaker=target.name)
+    assert np.isfinite(poses).all()
