@@ -167,6 +167,11 @@ _VARIANTS: dict[str, dict] = {
     "lr6-speaker-crop": {**LR6_SPEAKER, "random_crop": {}},
     "lr6-speaker-crop32": {**LR6_SPEAKER, "random_crop": {"frames": 32}},
     "lr6-speaker-crop-p1": {**LR6_SPEAKER, "random_crop": {"probability": 1.0}},
+    # twenty-third session: the Cauchy reconstruction loss at scale c (z-units), whose minimizer
+    # leans to the conditional mode where the L1's is the median
+    "lr6-speaker-cauchy0.25": {**LR6_SPEAKER, "rec_loss": "cauchy", "rec_scale": 0.25},
+    "lr6-speaker-cauchy0.5": {**LR6_SPEAKER, "rec_loss": "cauchy", "rec_scale": 0.5},
+    "lr6-speaker-cauchy1": {**LR6_SPEAKER, "rec_loss": "cauchy", "rec_scale": 1.0},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s

@@ -64,9 +64,25 @@ from personalize.model import GestureModel, default_device, fit_modes, preset_co
 # Loss terms: the one place each is defined.
 
 
-def rec_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """L_rec: L1 between generated and target z-normalized poses."""
-    return F.l1_loss(pred, target)
+def rec_loss(
+    pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", scale: float = 0.5
+) -> torch.Tensor:
+    """L_rec between generated and target z-normalized poses: the mean L1 (the published
+    loss, ``kind="l1"``), or the mean Cauchy loss ``c · log(1 + (r / c)²)`` of every residual
+    ``r`` at scale ``c`` (``kind="cauchy"``, an option of issue 11, not a SPEC definition).
+
+    The L1's minimizer is the conditional median of each coordinate: where a speaker either
+    rests or strokes, it lands between. The Cauchy loss is quadratic below ``c`` and grows only
+    logarithmically above it (its gradient ``2rc / (c² + r²)`` peaks at 1 at ``r = c``, the L1's
+    constant slope, and falls off beyond), so a residual far larger than ``c`` pulls little and
+    its minimizer leans to the conditional mode, the pose that is within ``c`` most often: what
+    PCK rewards. ``scale`` is ``c`` in z-units (standard deviations of each coordinate).
+    """
+    if kind == "l1":
+        return F.l1_loss(pred, target)
+    if kind == "cauchy":
+        return scale * torch.log1p(((pred - target) / scale).square()).mean()
+    raise ValueError(f"unknown reconstruction loss {kind!r}; expected 'l1' or 'cauchy'")
 
 
 def adv_generator_loss(scores_fake: torch.Tensor) -> torch.Tensor:
@@ -198,6 +214,10 @@ class LoopConfig(Settings):
     """λ_GP of the gradient penalty (``adversarial="wgan-gp"`` only)."""
     rec_weight: Weight = 1.0
     """Weight of L_rec in L_G (0 drops the paired reconstruction term, as MineGAN)."""
+    rec_loss: Literal["l1", "cauchy"] = "l1"
+    """L_rec's form (:func:`rec_loss`): the published L1, or the mode-seeking Cauchy loss."""
+    rec_scale: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 0.5
+    """The Cauchy loss's scale in z-units (``rec_loss="cauchy"`` only)."""
     mix_weight: Weight = 1.0
     id_weight: Weight = 0.1
     noise_std: Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)] = 1.0
@@ -658,7 +678,9 @@ class GanLoop:
         """The standard generator terms (SPEC 3): L_rec, L_adv, L_mix, λ_id L_id."""
         terms: dict[str, torch.Tensor] = {}
         if batch.target is not None and self.config.rec_weight > 0:
-            terms["rec"] = self.config.rec_weight * rec_loss(out.poses, batch.target)
+            terms["rec"] = self.config.rec_weight * rec_loss(
+                out.poses, batch.target, self.config.rec_loss, self.config.rec_scale
+            )
         real = batch.adversarial
         if bool(real.any()) and self.config.adv_weight > 0:
             scores = self.model.discriminator(out.poses[real])

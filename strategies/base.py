@@ -94,6 +94,12 @@ class StrategyConfig(Settings):
     in ``bench/bench_collapse.py`` (docs/results.md, issue 11)."""
     importance_every: int = Field(50, ge=1, le=MAX_ITERATIONS)
     """Iterations between two estimates of the importance weights."""
+    rec_loss: Literal["l1", "cauchy"] = "l1"
+    """L_rec's form (``LoopConfig.rec_loss``): the published L1 (the default), or the Cauchy
+    loss, whose minimizer leans to the conditional mode instead of the median (issue 11; a
+    departure from SPEC 3 when chosen, docs/strategies.md)."""
+    rec_scale: float = Field(0.5, gt=0, le=100, allow_inf_nan=False)
+    """The Cauchy loss's scale in z-units (``rec_loss="cauchy"`` only)."""
     weight_average: float = Field(0.0, ge=0.0, lt=1.0, allow_inf_nan=False)
     """Decay of an exponential moving average of the trained weights per G step
     (:class:`personalize.training.WeightAverage`), which replaces the last iterate at the end
@@ -110,6 +116,8 @@ class StrategyConfig(Settings):
             mix_weight=self.mix_weight,
             id_weight=self.id_weight,
             mixture=self.mixture,
+            rec_loss=self.rec_loss,
+            rec_scale=self.rec_scale,
             adv_ramp=0.0,  # the pretrained discriminator is reused: no ramp needed
         )
         return LoopConfig(**{**base, **overrides})

@@ -46,6 +46,24 @@ def test_rec_loss_is_mean_l1():
     assert float(rec_loss(pred, pred)) == 0.0
 
 
+def test_cauchy_rec_loss_by_hand():
+    # residuals 1, 2, 3, -4 at scale 0.5: 0.5 * log(1 + (r / 0.5)^2) = 0.5 * log(1 + 4 r^2)
+    pred = torch.tensor([[1.0, 2.0], [3.0, -4.0]], requires_grad=True)
+    wanted = 0.5 * (math.log(5) + math.log(17) + math.log(37) + math.log(65)) / 4
+    loss = rec_loss(pred, torch.zeros(2, 2), "cauchy", 0.5)
+    assert float(loss) == pytest.approx(wanted)
+    assert float(rec_loss(pred, pred, "cauchy", 0.5)) == 0.0
+    # the gradient 2rc / (c^2 + r^2) / n: at r = c it is the L1's slope (1 / n), far out it falls
+    loss.backward()
+    slope = [2 * r * 0.5 / (0.25 + r * r) / 4 for r in (1.0, 2.0, 3.0, -4.0)]
+    assert torch.allclose(pred.grad.flatten(), torch.tensor(slope))
+    at_scale = torch.tensor([0.5], requires_grad=True)
+    rec_loss(at_scale, torch.zeros(1), "cauchy", 0.5).backward()
+    assert float(at_scale.grad) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="huber"):
+        rec_loss(pred, pred, "huber")
+
+
 def test_adversarial_losses_with_known_scores():
     assert float(adv_generator_loss(torch.tensor([1.0, 0.0, 0.5]))) == pytest.approx(0.5)
     assert float(adv_discriminator_loss(torch.ones(2, 3), torch.zeros(2, 3))) == 0.0
@@ -87,6 +105,24 @@ def _fresh(small_source, seed: int = 0):
     result = pretrain(small_source, iterations=0, batch_size=8, seed=seed, device="cpu")
     bank = WindowBank(small_source.windows(), result.stats, 0, result.model.mode_centers.numpy())
     return result.model, bank
+
+
+def test_the_loop_uses_the_chosen_rec_loss(small_source):
+    model, bank = _fresh(small_source)
+    batch = bank.sample(4, torch.Generator().manual_seed(0))
+    for kind in ("l1", "cauchy"):
+        loop = GanLoop(model, LoopConfig(iterations=1, batch_size=4, rec_loss=kind, rec_scale=0.3),
+                       lambda loop: batch)  # fmt: skip
+        with torch.no_grad():
+            out = loop.generate(batch, None)
+            terms = loop.generator_terms(batch, out)
+        assert float(terms["rec"]) == pytest.approx(
+            float(rec_loss(out.poses, batch.target, kind, 0.3))
+        )
+    assert LoopConfig().rec_loss == "l1"
+    for bad in ({"rec_loss": "l2"}, {"rec_scale": 0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            LoopConfig(**bad)
 
 
 # -- determinism ------------------------------------------------------------------------
