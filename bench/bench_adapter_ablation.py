@@ -172,6 +172,15 @@ _VARIANTS: dict[str, dict] = {
     "lr6-speaker-cauchy0.25": {**LR6_SPEAKER, "rec_loss": "cauchy", "rec_scale": 0.25},
     "lr6-speaker-cauchy0.5": {**LR6_SPEAKER, "rec_loss": "cauchy", "rec_scale": 0.5},
     "lr6-speaker-cauchy1": {**LR6_SPEAKER, "rec_loss": "cauchy", "rec_scale": 1.0},
+    # the small gains of this issue's input levers together: Cauchy at c = 1, time stretching
+    # and mild audio masks (each under one learn's spread alone)
+    "lr6-speaker-combined": {
+        **LR6_SPEAKER,
+        "rec_loss": "cauchy",
+        "rec_scale": 1.0,
+        "time_stretch": {},
+        "audio_masking": MILD_MASKS,
+    },
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
