@@ -50,8 +50,9 @@ from personalize.training import GanLoop, LoopPlugin, Settings, settings_error
 
 
 class _SeededAugmentation(LoopPlugin):
-    """What both augmentations share: bounded settings (``Config``), a random stream of their
-    own, restarted at every training run, and the raw audio of every batch.
+    """What the augmentations share: bounded settings (``Config``), a random stream of their
+    own, restarted at every training run, and (unless a subclass says otherwise) the raw audio
+    of every batch.
 
     Every training run starts the stream again, so that one instance passed to several learns
     gives each the draws a fresh instance would (same seed, same model), and the loop's own

@@ -152,6 +152,10 @@ Weight = Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]
 Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
 Beta = Annotated[float, Field(ge=0, lt=1)]
 """One of Adam's two moment decay rates."""
+RecLoss = Literal["l1", "cauchy"]
+"""L_rec's form (:func:`rec_loss`): the published L1, or the mode-seeking Cauchy loss."""
+RecScale = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)]
+"""The Cauchy loss's scale in z-units (``rec_loss="cauchy"`` only)."""
 
 
 class Settings(BaseModel):
@@ -214,10 +218,8 @@ class LoopConfig(Settings):
     """λ_GP of the gradient penalty (``adversarial="wgan-gp"`` only)."""
     rec_weight: Weight = 1.0
     """Weight of L_rec in L_G (0 drops the paired reconstruction term, as MineGAN)."""
-    rec_loss: Literal["l1", "cauchy"] = "l1"
-    """L_rec's form (:func:`rec_loss`): the published L1, or the mode-seeking Cauchy loss."""
-    rec_scale: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 0.5
-    """The Cauchy loss's scale in z-units (``rec_loss="cauchy"`` only)."""
+    rec_loss: RecLoss = "l1"
+    rec_scale: RecScale = 0.5
     mix_weight: Weight = 1.0
     id_weight: Weight = 0.1
     noise_std: Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)] = 1.0

@@ -28,6 +28,8 @@ from personalize.training import (
     LearningRate,
     LoopConfig,
     LoopPlugin,
+    RecLoss,
+    RecScale,
     Seed,
     Settings,
     Weight,
@@ -94,11 +96,11 @@ class StrategyConfig(Settings):
     in ``bench/bench_collapse.py`` (docs/results.md, issue 11)."""
     importance_every: int = Field(50, ge=1, le=MAX_ITERATIONS)
     """Iterations between two estimates of the importance weights."""
-    rec_loss: Literal["l1", "cauchy"] = "l1"
+    rec_loss: RecLoss = "l1"
     """L_rec's form (``LoopConfig.rec_loss``): the published L1 (the default), or the Cauchy
     loss, whose minimizer leans to the conditional mode instead of the median (issue 11; a
     departure from SPEC 3 when chosen, docs/strategies.md)."""
-    rec_scale: float = Field(0.5, gt=0, le=100, allow_inf_nan=False)
+    rec_scale: RecScale = 0.5
     """The Cauchy loss's scale in z-units (``rec_loss="cauchy"`` only)."""
     weight_average: float = Field(0.0, ge=0.0, lt=1.0, allow_inf_nan=False)
     """Decay of an exponential moving average of the trained weights per G step

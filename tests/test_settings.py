@@ -123,6 +123,9 @@ def test_every_numeric_setting_of_every_strategy_is_bounded(name):
         ("mergan-jtr", "new_fraction", 0),
         ("replay", "capacity", 0),
         ("replay", "new_fraction", 1.5),
+        ("adapter", "rec_loss", "l2"),
+        ("cdiffgan", "rec_scale", 0),
+        ("finetune", "rec_scale", 101),
     ],
 )
 def test_strategy_specific_bounds(name, setting, value):
