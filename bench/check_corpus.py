@@ -283,10 +283,15 @@ def check_benchmark_data(corpus: synthetic.Corpus):
 
 
 def run_check_benchmark(
-    out: Path, strategies: list[str], seeds: list[int], corpus_seed: int = 0
+    out: Path,
+    strategies: list[str],
+    seeds: list[int],
+    corpus_seed: int = 0,
+    pretrain_iterations: int | None = None,
 ) -> dict:
     """The published protocol (``personalize benchmark``'s own cells, baselines and report)
-    on the check corpus, in ``out``: the cached check source is copied to ``out/source``.
+    on the check corpus, in ``out``: the cached check source (pretrained for
+    ``pretrain_iterations``, default the preset's) is copied to ``out/source``.
 
     The benchmark's CLI only knows the synthetic corpus and data on disk, so this drives
     :func:`personalize.benchmark.protocol.run_cell` with the check corpus's data; cells,
@@ -304,12 +309,13 @@ def run_check_benchmark(
     config = BenchmarkConfig(
         strategies=strategies, seeds=seeds, data=label, corpus_seed=corpus_seed,
         source=SOURCE, targets=list(TARGETS), holdout=0.0,
+        pretrain_iterations=pretrain_iterations,
     )  # fmt: skip
     (out / "config.json").write_text(json.dumps(config.model_dump(mode="json"), indent=2))
     corpus = make_check_corpus(corpus_seed)
     data = check_benchmark_data(corpus)
     if not (out / "source" / "manifest.json").is_file():
-        source = check_source(corpus_seed)
+        source = check_source(corpus_seed, iterations=pretrain_iterations)
         shutil.copytree(source.path, out / "source")
     source = Agent.load(out / "source", device="cpu")
     baselines = []
@@ -369,10 +375,16 @@ def main() -> None:
     parser.add_argument("--bench", type=Path, default=None, help="run the protocol into DIR")
     parser.add_argument("--strategies", default="joint", help="strategies of --bench")
     parser.add_argument("--seeds", default="0,1,2", help="subset seeds of --bench")
+    parser.add_argument(
+        "--pretrain-iterations", type=int, default=None,
+        help="source iterations of --bench (default: the preset's)",
+    )  # fmt: skip
     args = parser.parse_args()
     if args.bench is not None:
         seeds = [int(s) for s in args.seeds.split(",")]
-        result = run_check_benchmark(args.bench, args.strategies.split(","), seeds, args.seed)
+        result = run_check_benchmark(
+            args.bench, args.strategies.split(","), seeds, args.seed, args.pretrain_iterations
+        )
         print(f"report: {args.bench / 'report.md'} ({result['seconds']:.0f} s)")
         return
     corpus = make_check_corpus(args.seed)
