@@ -248,16 +248,12 @@ def stats_digest(path: Path = STATS_PATH) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
-def check_source(seed: int = 0, iterations: int | None = None, verbose: bool = True):
-    """The source model pretrained on the check corpus's source speaker, cached like
-    ``bench/common.py``'s ``default_source`` (:mod:`personalize.source_cache`), under
-    ``$PERSONALIZE_CACHE/check-source-v<G>.<C>-seed<N>-it<N>``. Returns a private copy."""
-    from personalize.source_cache import SourceKey, cache_root
+def check_source_key(seed: int = 0, iterations: int | None = None):
+    """The :class:`~personalize.source_cache.SourceKey` of the check source of ``seed``,
+    pretrained for ``iterations`` (default the preset's)."""
+    from personalize.source_cache import SourceKey
 
-    tag = "default" if iterations is None else str(iterations)
-    version = f"v{synthetic.GENERATOR_VERSION}.{CHECK_VERSION}"
-    path = cache_root() / f"check-source-{version}-seed{seed}-it{tag}"
-    key = SourceKey(
+    return SourceKey(
         corpus={"check": "pats-stats", "check_version": CHECK_VERSION, "seed": seed,
                 "source": SOURCE, "targets": list(TARGETS), "stats": stats_digest()},
         generator_version=synthetic.GENERATOR_VERSION,
@@ -266,6 +262,17 @@ def check_source(seed: int = 0, iterations: int | None = None, verbose: bool = T
         keep_inputs_minutes=0,
     )  # fmt: skip
 
+
+def check_source(seed: int = 0, iterations: int | None = None, verbose: bool = True):
+    """The source model pretrained on the check corpus's source speaker, cached like
+    ``bench/common.py``'s ``default_source`` (:mod:`personalize.source_cache`), under
+    ``$PERSONALIZE_CACHE/check-source-v<G>.<C>-seed<N>-it<N>``. Returns a private copy."""
+    from personalize.source_cache import cache_root
+
+    tag = "default" if iterations is None else str(iterations)
+    version = f"v{synthetic.GENERATOR_VERSION}.{CHECK_VERSION}"
+    path = cache_root() / f"check-source-{version}-seed{seed}-it{tag}"
+    key = check_source_key(seed, iterations)
     return cached_pretrained(
         path, key, lambda: make_check_corpus(seed), "the check source", verbose
     )
@@ -296,12 +303,18 @@ def run_check_benchmark(
     The benchmark's CLI only knows the synthetic corpus and data on disk, so this drives
     :func:`personalize.benchmark.protocol.run_cell` with the check corpus's data; cells,
     baselines and the report have the run folder layout of ``personalize benchmark``.
+
+    Raises:
+        ConfigError: if ``out/source`` holds a source of other settings (another schedule, an
+            older generator): its cells would not be this configuration's.
     """
     import shutil
 
     from personalize.baselines import baseline_scores
     from personalize.benchmark.protocol import BASELINE_FORMAT, BenchmarkConfig, run_cell
     from personalize.benchmark.report import write_report
+    from personalize.errors import ConfigError
+    from personalize.source_cache import matches, read_key
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -311,6 +324,12 @@ def run_check_benchmark(
         source=SOURCE, targets=list(TARGETS), holdout=0.0,
         pretrain_iterations=pretrain_iterations,
     )  # fmt: skip
+    key = check_source_key(corpus_seed, pretrain_iterations)
+    if read_key(out / "source") is not None and not matches(out / "source", key):
+        raise ConfigError(
+            f"{out / 'source'} holds a check source pretrained with other settings (another "
+            "--pretrain-iterations, or older pretraining defaults); use a new --bench folder"
+        )
     (out / "config.json").write_text(json.dumps(config.model_dump(mode="json"), indent=2))
     corpus = make_check_corpus(corpus_seed)
     data = check_benchmark_data(corpus)

@@ -5,6 +5,7 @@ Skipped when ``../shared/reference/pats-stats`` (outside the project) is absent.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -69,3 +70,16 @@ def test_the_check_corpus_is_a_pure_function_of_the_seed(check, corpus) -> None:
     assert synthetic.corpus_checksum(check.make_check_corpus(1, **SMALL)) != (
         synthetic.corpus_checksum(corpus)
     )
+
+
+def test_a_run_folder_refuses_a_source_of_another_schedule(check, tmp_path) -> None:
+    from personalize.errors import ConfigError
+    from personalize.source_cache import KEY_FILE
+
+    source = tmp_path / "run" / "source"
+    source.mkdir(parents=True)
+    (source / "manifest.json").write_text("{}")
+    (source / KEY_FILE).write_text(json.dumps(check.check_source_key(0, 250).to_json()))
+    with pytest.raises(ConfigError, match="other settings"):
+        check.run_check_benchmark(tmp_path / "run", ["adapter"], [0], pretrain_iterations=500)
+    assert not (tmp_path / "run" / "config.json").exists()  # refused before writing anything
