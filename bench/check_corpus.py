@@ -313,8 +313,7 @@ def run_check_benchmark(
     from personalize.baselines import baseline_scores
     from personalize.benchmark.protocol import BASELINE_FORMAT, BenchmarkConfig, run_cell
     from personalize.benchmark.report import write_report
-    from personalize.errors import ConfigError
-    from personalize.source_cache import matches, read_key
+    from personalize.source_cache import refuse_other_source
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -324,12 +323,11 @@ def run_check_benchmark(
         source=SOURCE, targets=list(TARGETS), holdout=0.0,
         pretrain_iterations=pretrain_iterations,
     )  # fmt: skip
-    key = check_source_key(corpus_seed, pretrain_iterations)
-    if read_key(out / "source") is not None and not matches(out / "source", key):
-        raise ConfigError(
-            f"{out / 'source'} holds a check source pretrained with other settings (another "
-            "--pretrain-iterations, or older pretraining defaults); use a new --bench folder"
-        )
+    refuse_other_source(
+        out / "source", check_source_key(corpus_seed, pretrain_iterations),
+        what="a check source",
+        fix="another --pretrain-iterations, or older defaults? use a new --bench folder",
+    )  # fmt: skip
     (out / "config.json").write_text(json.dumps(config.model_dump(mode="json"), indent=2))
     corpus = make_check_corpus(corpus_seed)
     data = check_benchmark_data(corpus)

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from personalize.errors import PersonalizeError
+from personalize.errors import ConfigError, PersonalizeError
 from personalize.storage import atomic_directory
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -125,6 +125,20 @@ def matches(path: str | Path, key: SourceKey, *, unkeyed: bool = False) -> bool:
         # last change of a default the key did not cover, so the other settings decide.
         wanted.pop("defaults")
     return _normalised(stored) == _normalised(wanted)
+
+
+def refuse_other_source(path: str | Path, key: SourceKey, *, what: str, fix: str) -> None:
+    """Refuse a run folder's source made with settings other than ``key``.
+
+    A run folder keeps its source in ``source/`` so that a rerun resumes; a source of other
+    settings would make cells that are not the run's configuration. A folder with no key file
+    (a run made before keys were recorded) passes: its run's config says what it is.
+
+    Raises:
+        ConfigError: naming ``what`` is in ``path`` and how to ``fix`` it.
+    """
+    if read_key(path) is not None and not matches(path, key):
+        raise ConfigError(f"{path} holds {what} pretrained with other settings; {fix}")
 
 
 def load_source(

@@ -12,6 +12,7 @@ from personalize.source_cache import (
     cached_source,
     load_source,
     matches,
+    refuse_other_source,
     store_source,
 )
 
@@ -101,3 +102,21 @@ def test_the_key_records_the_defaults_and_a_changed_default_is_stale(tmp_path, p
     (path / KEY_FILE).write_text(json.dumps(stored))
     assert matches(path, KEY)
     assert not matches(path, SourceKey(corpus={"seed": 1}, generator_version=1, iterations=2))
+
+
+def test_a_run_folder_source_of_other_settings_is_refused_by_name(tmp_path) -> None:
+    from personalize.errors import ConfigError
+
+    folder = tmp_path / "source"
+    folder.mkdir()
+    (folder / "manifest.json").write_text("{}")
+    refuse_other_source(folder, SourceKey(corpus={"seed": 0}), what="a source", fix="new --out")
+    key = SourceKey(corpus={"seed": 0}, iterations=250)
+    (folder / KEY_FILE).write_text(json.dumps(key.to_json()))
+    refuse_other_source(folder, key, what="a source", fix="use a new --out")  # same settings
+    message = "source holds a source pretrained with other settings; use a new --out"
+    with pytest.raises(ConfigError, match=message):
+        refuse_other_source(
+            folder, SourceKey(corpus={"seed": 0}, iterations=500), what="a source",
+            fix="use a new --out",
+        )  # fmt: skip

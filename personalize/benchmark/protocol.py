@@ -218,15 +218,13 @@ def _source_agent(config: BenchmarkConfig, data: BenchmarkData, out: Path, progr
             by an older corpus generator): its cells would not be this configuration's.
     """
     from personalize.agent import Agent
-    from personalize.source_cache import cached_source, matches, read_key
+    from personalize.source_cache import cached_source, refuse_other_source
 
     path = out / "source"
     key = source_key(config)
-    if read_key(path) is not None and not matches(path, key):
-        raise ConfigError(
-            f"{path} holds a source model pretrained with other settings (another corpus "
-            "generator?); use a new --out"
-        )
+    refuse_other_source(
+        path, key, what="a source model", fix="another corpus generator? use a new --out"
+    )
 
     def pretrain() -> Agent:
         return Agent.pretrain(
