@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from personalize import Agent, synthetic  # noqa: E402
 from personalize.augment import AudioMasking, RandomCrop, TimeStretch  # noqa: E402
 from personalize.continual import Task, score_learned  # noqa: E402
-from personalize.training import LoopPlugin, audio_statistics  # noqa: E402
+from personalize.training import DecayToStart, LoopPlugin, audio_statistics  # noqa: E402
 
 DECODER = ["decoder.0", "decoder.1", "decoder.2", "decoder.3"]
 HEAD = [*DECODER, "output", "cluster"]
@@ -181,6 +181,18 @@ _VARIANTS: dict[str, dict] = {
         "time_stretch": {},
         "audio_masking": MILD_MASKS,
     },
+    # twenty-sixth session: decoupled decay of the deltas back to the source after every G step
+    # (L2-SP, personalize.training.DecayToStart), bounding how far the 2 minutes can pull the
+    # adapter from what the source learned from 20; about 1 / rate per weight under Adam
+    "lr6-speaker-wd1": {**LR6_SPEAKER, "weight_decay": 1.0},
+    "lr6-speaker-wd3": {**LR6_SPEAKER, "weight_decay": 3.0},
+    "lr6-speaker-wd10": {**LR6_SPEAKER, "weight_decay": 10.0},
+    "lr6-speaker-wd30": {**LR6_SPEAKER, "weight_decay": 30.0},
+    # the same decay on the low-rank factors alone (a bench plugin, LowRankDecay): the shifts
+    # and the style row, which move the rest pose, are left free
+    "lr6-speaker-lrd3": {**LR6_SPEAKER, "low_rank_decay": 3.0},
+    "lr6-speaker-lrd10": {**LR6_SPEAKER, "low_rank_decay": 10.0},
+    "lr6-speaker-lrd30": {**LR6_SPEAKER, "low_rank_decay": 30.0},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s
@@ -234,6 +246,23 @@ class VelocityMatching(LoopPlugin):
         return {"velocity": self.weight * (made_v - true_v).abs().mean()}
 
 
+class LowRankDecay(DecayToStart):
+    """:class:`DecayToStart` on the adapter's low-rank factors only (its 2-D parameters): the
+    shift deltas (biases, norm scales and offsets) and the style row, which carry the new
+    speaker's rest pose and scale, move freely; only the weight deltas, where the 2 minutes
+    are memorized, are pulled back to the source."""
+
+    def before_training(self, loop) -> None:
+        self.chosen = [p for p in loop.g_params if p.dim() == 2]
+        self.start = [p.detach().clone() for p in self.chosen]
+
+    @torch.no_grad()
+    def after_g_step(self, loop) -> None:
+        lr = loop.g_opt.param_groups[0]["lr"]
+        for p, w0 in zip(self.chosen, self.start, strict=True):
+            p.sub_(p - w0, alpha=lr * self.rate)
+
+
 def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool = False) -> dict:
     """Learn one target from a private copy of ``source`` (or, ``in_place``, into ``source``
     itself: the sequence of a warm-start variant); its held-out scores and costs."""
@@ -258,6 +287,9 @@ def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool =
         plugins.append(RandomCrop(seed=seed, **cut))
     if spread is not None:
         plugins.append(SpreadMatching(spread))
+    low_rank_decay = settings.pop("low_rank_decay", None)
+    if low_rank_decay is not None:
+        plugins.append(LowRankDecay(low_rank_decay))
     velocity = settings.pop("velocity_weight", None)
     if velocity is not None:
         plugins.append(VelocityMatching(velocity))

@@ -843,6 +843,47 @@ class WeightAverage(LoopPlugin):
         self.average = []
 
 
+class DecayToStart(LoopPlugin):
+    """Decoupled weight decay towards the weights the run starts from (L2-SP).
+
+    After every G step each trained parameter moves back towards where the run began,
+    ``w ← w − lr · rate · (w − w₀)``, with ``lr`` the generator optimizer's current step size:
+    AdamW's decoupled decay (Loshchilov & Hutter 2019), anchored at the starting point
+    instead of at zero (Li et al. 2018, "L2-SP"), and applied after the Adam step instead of
+    before it. For an adapter, whose deltas start at zero (its LoRA ``A`` factors at their
+    random initialization), it pulls the adapted generator back towards the source; for a
+    strategy that fine-tunes the shared weights, towards the model before the new speaker.
+    Issue 11 found every learn memorizing its 2 minutes; this is the classical regularizer of
+    fine-tuning from little data. Under Adam, whose steps are about ``lr`` per coordinate
+    whatever the gradient's scale, the decay bounds each weight's distance from its start to
+    about ``1 / rate``.
+
+    Args:
+        rate: decay per unit of step size, ≥ 0 (0 leaves the loop unchanged).
+    """
+
+    def __init__(self, rate: float):
+        if not (math.isfinite(rate) and rate >= 0.0):
+            raise ConfigError(f"decay rate must be finite and >= 0, got {rate}")
+        self.rate = rate
+        self.start: list[torch.Tensor] = []
+
+    def before_training(self, loop: GanLoop) -> None:
+        self.start = [p.detach().clone() for p in loop.g_params]
+
+    @torch.no_grad()
+    def after_g_step(self, loop: GanLoop) -> None:
+        lr = loop.g_opt.param_groups[0]["lr"]
+        for p, w0 in zip(loop.g_params, self.start, strict=True):
+            p.sub_(p - w0, alpha=lr * self.rate)
+
+    def after_training(self, loop: GanLoop) -> None:
+        self.start = []
+
+    def on_exception(self, loop: GanLoop, error: BaseException) -> None:
+        self.start = []
+
+
 # ---------------------------------------------------------------------------------------------
 # Sampling several speakers' banks in one batch.
 

@@ -23,6 +23,7 @@ from personalize.model import GestureModel, align_modes, fit_modes
 from personalize.training import (
     MAX_ITERATIONS,
     BatchSize,
+    DecayToStart,
     GanLoop,
     Iterations,
     LearningRate,
@@ -106,6 +107,11 @@ class StrategyConfig(Settings):
     """Decay of an exponential moving average of the trained weights per G step
     (:class:`personalize.training.WeightAverage`), which replaces the last iterate at the end
     of every loop; 0 (the default) keeps the last iterate. Not part of any SPEC definition."""
+    weight_decay: Weight = 0.0
+    """Decoupled decay of the trained weights towards where each loop starts, per unit of step
+    size (:class:`personalize.training.DecayToStart`, L2-SP): for an adapter a pull back to the
+    source. 0 (the default) is off. Not part of any SPEC definition (issue 11's twenty-sixth
+    session, ``docs/strategies.md``)."""
 
     def loop_config(self, **overrides) -> LoopConfig:
         """The shared loop's settings for this strategy."""
@@ -289,6 +295,8 @@ class Strategy:
             ]
         if self.config.weight_average > 0:
             plugins = [*plugins, WeightAverage(self.config.weight_average)]
+        if self.config.weight_decay > 0:
+            plugins = [DecayToStart(self.config.weight_decay), *plugins]
         trainable = self.trainable(ctx.model) if trainable is None else trainable
         before = {p: p.requires_grad for p in ctx.model.generator.parameters()}
         for p in ctx.model.generator.parameters():

@@ -293,3 +293,17 @@ def test_l_id_covers_only_speakers_the_style_encoder_has_learned(tiny_corpus):
     report = agent.learn_speaker("oliver", subset, strategy="adapter", seed=0, **FAST)
     assert report.config["id_weight"] == 1.0
     assert report.history and not any("id" in step for step in report.history)
+
+
+def test_decay_to_start_at_its_full_rate_keeps_the_adapter_at_the_source(tiny_agent, tiny_corpus):
+    """``weight_decay`` reaches the loop: at lr · rate = 1 every G step ends back at the start,
+    so the low-rank and shift deltas are zero again after the learn (exactly: 0.5 · 2 = 1)."""
+    target = tiny_corpus.targets[0]
+    tiny_agent.learn_speaker(target.name, target.train.subset(minutes=1), strategy="adapter",
+                             lr=0.5, weight_decay=2.0, **FAST)  # fmt: skip
+    adapter = tiny_agent.adapters[target.name]
+    assert adapter.up and adapter.shift
+    for delta in [*adapter.up.values(), *adapter.shift.values()]:
+        assert torch.count_nonzero(delta) == 0
+    with pytest.raises(ConfigError, match="weight_decay"):
+        tiny_agent.learn_speaker(target.name, target.train, strategy="adapter", weight_decay=-1)

@@ -303,6 +303,48 @@ def test_weight_average_ends_at_the_moving_average_of_the_iterates(small_source)
         training_module.WeightAverage(1.0)
 
 
+class _StepProbe(LoopPlugin):
+    """Records the trained weights before and after every G step's other plugins."""
+
+    def __init__(self):
+        self.before: list[list[torch.Tensor]] = []
+
+    def before_training(self, loop):
+        self.start = [p.detach().clone() for p in loop.g_params]
+
+    def after_g_step(self, loop):
+        self.before.append([p.detach().clone() for p in loop.g_params])
+
+
+def test_decay_to_start_pulls_each_g_step_back_towards_the_starting_weights(small_source):
+    model, bank = _fresh(small_source)
+    block = list(model.generator.block("output").parameters())
+    probe, rate, lr = _StepProbe(), 20.0, 1e-2
+    after = _Iterates()
+    loop = GanLoop(
+        model, LoopConfig(iterations=6, batch_size=8, d_prob=0.5, seed=3, lr=lr),
+        lambda loop: bank.sample(8, loop.sampler), trainable=block,
+        plugins=[probe, training_module.DecayToStart(rate), after],
+    )  # fmt: skip
+    loop.train()
+    assert len(probe.before) == len(after.steps) >= 2
+    for stepped, decayed in zip(probe.before, after.steps, strict=True):
+        for w, d, w0 in zip(stepped, decayed, probe.start, strict=True):
+            # w <- w - lr * rate * (w - w0): a fraction 0.2 of the way back to the start
+            torch.testing.assert_close(d, w - lr * rate * (w - w0))
+    moved = sum(
+        float((d - w).abs().sum()) for d, w in zip(after.steps[-1], probe.start, strict=True)
+    )
+    assert moved > 0  # the Adam steps still move the weights
+
+
+def test_decay_to_start_refuses_a_negative_rate():
+    with pytest.raises(ConfigError, match="decay rate"):
+        training_module.DecayToStart(-1.0)
+    with pytest.raises(ConfigError, match="decay rate"):
+        training_module.DecayToStart(float("nan"))
+
+
 class _NormProbe(LoopPlugin):
     """Records the gradient norm left after each step's clipping."""
 
