@@ -61,6 +61,10 @@ def test_report_structure_and_r_matrices(small_run):
         assert len(cell["seconds"]) == 2
     # one row in the main table and one in each per-speaker table
     assert (out / "report.md").read_text().count("| finetune |") == 1 + len(PER_SPEAKER)
+    header = next(line for line in (out / "report.md").read_text().splitlines()
+                  if line.startswith("| strategy | seeds |"))  # fmt: skip
+    columns = [c.strip() for c in header.strip("|").split(" | ")]
+    assert columns.index("forgetting diversity ↓") == columns.index("final diversity") + 1
 
 
 def test_summary_matches_the_r_matrix_arithmetic(small_run):
@@ -74,6 +78,8 @@ def test_summary_matches_the_r_matrix_arithmetic(small_run):
         assert entry["forget_pck"] == pytest.approx(pck[0, 0] - pck[1, 0])
         assert entry["final_fid"] == pytest.approx(metrics.average_final(fid))
         assert entry["forget_fid"] == pytest.approx(fid[1, 0] - fid[0, 0])
+        spread = np.array(cell["R"]["diversity"], dtype=float)  # motion kept, as PCK is
+        assert entry["forget_diversity"] == pytest.approx(spread[0, 0] - spread[1, 0])
     assert summary["cdiffgan"]["keeps"] == "inputs"
     assert summary["cdiffgan"]["mean"]["memory_bytes"] > 0
     assert summary["finetune"]["mean"]["memory_bytes"] == 0

@@ -141,17 +141,19 @@ def markdown_table(
     """The SPEC 7 table, measured, with the published figures and the baselines beside it.
 
     Motion columns: BC (compare with the ``truth`` row), diversity ratio (1 is the truth's
-    spread) and the grounding gaps (PCK and BC with the window's own speech minus with another
-    window's; 0 for a method that ignores speech).
+    spread), its forgetting (the same average as PCK's: a strategy can keep a speaker's poses
+    and lose their motion, issue 11) and the grounding gaps (PCK and BC with the window's own
+    speech minus with another window's; 0 for a method that ignores speech).
     """
     lines = [
         "| strategy | seeds | keeps | memory (bytes) | final FID ↓ | final PCK ↑ "
         "| forgetting FID ↓ | forgetting PCK ↓ | final BC | final diversity "
-        "| grounding PCK ↑ | grounding BC ↑ | wall time (s) "
+        "| forgetting diversity ↓ | grounding PCK ↑ | grounding BC ↑ | wall time (s) "
         f"| published FID / PCK \\| forgetting ({minutes:g} min, PATS) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    motion = ("final_bc", "final_diversity", "final_grounding_pck", "final_grounding_bc")
+    motion = ("final_bc", "final_diversity", "forget_diversity", "final_grounding_pck",
+              "final_grounding_bc")  # fmt: skip
     for name, e in summary.items():
         pub = PUBLISHED.get(name)
         pub_txt = (
@@ -170,7 +172,7 @@ def markdown_table(
         lines.append(
             f"| *{name}* (baseline) | {len(e['seeds'])} | — | — | "
             f"{_pm(e, 'final_fid', '.1f')} | {_pm(e, 'final_pck', '.3f')} | — | — | "
-            + " | ".join(_pm(e, k, ".3f") for k in motion)
+            + " | ".join("—" if k.startswith("forget") else _pm(e, k, ".3f") for k in motion)
             + " | — | — |"
         )
     return "\n".join(lines)
