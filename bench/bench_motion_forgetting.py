@@ -1,0 +1,109 @@
+"""Where a continual strategy loses an old speaker's motion (issue 11): held-out or kept windows.
+
+The benchmark's report shows ``cdiffgan`` keeping its speakers' PCK (forgetting ≈ 0) while their
+diversity ratio falls by about 0.11 after later speakers are learned. This script learns the
+target speakers in order (the benchmark's order and 2-minute subsets of ``--seed``) and, after
+every experience, scores each speaker learned so far on its held-out clips *and* on the 2
+training minutes it was learned from. For ``cdiffgan`` those training windows are its
+reminiscences: their inputs are kept and rehearsed against the previous generator's poses. If
+motion shrinks on the kept windows too, rehearsal itself loses it (each generator copies its
+predecessor imperfectly and the copies compound); if it shrinks on held-out clips alone, the
+rehearsal holds the windows it sees and the shared weights drift elsewhere.
+
+Each ``--variant`` overrides strategy settings as in ``bench_collapse.py``
+(``name:key=value;key=value``, JSON values).
+
+Usage::
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/bench_motion_forgetting.py \
+        [--source runs/synthetic-2min/source] [--strategy cdiffgan] [--seed 0] \
+        [--speakers oliver,maher,chemistry,ytch_prof] [--variant default:] [--out out.json]
+
+Prints one JSON line per score, then per speaker and split the PCK and diversity after each
+experience, and each one's forgetting (score right after learning minus final score).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_collapse import parse_variant  # noqa: E402
+from common import default_source, saved_source  # noqa: E402
+
+from personalize import synthetic  # noqa: E402
+
+KEYS = ("pck", "diversity", "grounding_pck")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--speakers", default="oliver,maher,chemistry,ytch_prof")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--strategy", default="cdiffgan")
+    parser.add_argument("--variant", action="append", default=None)
+    parser.add_argument("--out", type=Path, default=None, help="JSON file for every score")
+    parser.add_argument(
+        "--source",
+        type=Path,
+        default=None,
+        help="a saved source agent (e.g. a benchmark run's source/), instead of the cached "
+        "default source; it is copied, never changed",
+    )
+    args = parser.parse_args()
+    corpus = synthetic.make_corpus(seed=0)
+    targets = {t.name: t for t in corpus.targets}
+    order = args.speakers.split(",")
+    unknown = [name for name in order if name not in targets]
+    if unknown:
+        parser.error(f"unknown target speakers {unknown}; the corpus has {sorted(targets)}")
+    subsets = {name: targets[name].train.subset(minutes=2, seed=args.seed) for name in order}
+    points = []
+    for variant, settings in [parse_variant(v) for v in args.variant or ["default:"]]:
+        agent = (
+            default_source(seed=0, verbose=False)
+            if args.source is None
+            else saved_source(args.source)
+        )
+        for after, name in enumerate(order):
+            start = time.perf_counter()
+            agent.learn_speaker(
+                name, subsets[name], strategy=args.strategy, holdout=0.0, seed=args.seed,
+                **settings,
+            )  # fmt: skip
+            print(f"# {variant}: learned {name} in {time.perf_counter() - start:.0f} s", flush=True)
+            for old in order[: after + 1]:
+                for split, data in (("test", targets[old].test), ("train", subsets[old])):
+                    scores = agent.evaluate(data, old)
+                    point = {"variant": variant, "after": after, "speaker": old, "split": split}
+                    point.update({k: round(float(scores[k]), 4) for k in KEYS})
+                    points.append(point)
+                    print(json.dumps(point), flush=True)
+    print()
+    for variant in dict.fromkeys(p["variant"] for p in points):
+        print(f"{variant}: PCK / diversity after each experience; forgetting = diagonal − final")
+        for name in order:
+            for split in ("test", "train"):
+                row = [p for p in points if p["variant"] == variant and p["speaker"] == name
+                       and p["split"] == split]  # fmt: skip
+                cells = " ".join(f"{p['pck']:.3f}/{p['diversity']:.3f}" for p in row)
+                pad = " " * 12 * (len(order) - len(row))
+                first, last = row[0], row[-1]
+                forget = (
+                    f"{first['pck'] - last['pck']:+.3f}/"
+                    f"{first['diversity'] - last['diversity']:+.3f}"
+                )
+                print(f"  {name:>10} {split:>5} {pad}{cells}   {forget}")
+    if args.out:
+        args.out.write_text(
+            json.dumps({"seed": args.seed, "order": order, "points": points}, indent=1)
+        )
+
+
+if __name__ == "__main__":
+    main()
