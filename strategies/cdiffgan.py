@@ -27,6 +27,12 @@ Notes on the implementation:
   and deterministic, so they are the values a per-draw computation gives), and the frozen audio
   encoder's features of every window are computed once too. Neither changes what is learned;
   both remove per-step forward passes (``docs/performance.md``).
+- ``cross_reminiscences`` (0 by default, which is the definition) is an addition, not part of
+  C-DiffGAN: that share of the remembered rows pairs an old speaker's style row with another
+  speaker's inputs (the new speaker's windows, or another old speaker's remembered ones),
+  targeted by G_{j-1} in the same way, as Learning without Forgetting distils the old model on
+  new inputs. It anchors each old speaker on more speech than its own 2 minutes (issue 11:
+  an old speaker's motion shrinks on held-out speech while its PCK holds).
 """
 
 from __future__ import annotations
@@ -35,12 +41,14 @@ import torch
 from personalize.strategies.base import LearningContext, StrategyOutcome
 from personalize.strategies.diffgan import DiffGAN, DiffGANConfig
 from personalize.strategies.registry import register
+from pydantic import Field
 
 from personalize.batching import (
     Batch,
     Rehearsal,
     SizeWeightedMix,
     WindowBank,
+    merge_batches,
     new_speaker_rows,
     pseudo_targets,
 )
@@ -52,6 +60,9 @@ class CDiffGANConfig(DiffGANConfig):
 
     ccf_weight: Weight = 1.0
     """Weight of L_ccf."""
+    cross_reminiscences: float = Field(0.0, ge=0.0, le=1.0, allow_inf_nan=False)
+    """Share of the remembered rows that pair an old speaker with another speaker's inputs
+    (an addition to C-DiffGAN; 0 keeps the definition). Needs two speakers' inputs in play."""
 
 
 def ccf_loss(current: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
@@ -85,26 +96,52 @@ class Reminiscences:
     target is computed once when learning starts rather than every time it is drawn (the same
     values to float rounding). The targets live only for this learning run; the agent keeps
     the inputs alone.
+
+    With ``cross > 0`` that share of every draw comes from crossed pairs instead: each old
+    speaker's style row with the inputs of every other speaker in play (the new speaker and
+    the other remembered speakers), targeted by G_{j-1} in the same way.
     """
 
-    def __init__(self, ctx: LearningContext, chunk: int = 64):
+    def __init__(self, ctx: LearningContext, chunk: int = 64, cross: float = 0.0):
         self.previous = ctx.previous
+        self.cross = cross
         centers = ctx.model.mode_centers.cpu().numpy()
-        self.banks = [
-            WindowBank(m.windows(), ctx.stats, m.row, keep_poses=False, adversarial=False,
-                       current=False, device=ctx.device)
-            for m in ctx.kept("audio")
-        ]  # fmt: skip
-        for bank in self.banks:
-            bank.set_targets(*pseudo_targets(self.previous.generator, bank.all(), centers, chunk))
+        inputs = [(m.row, m.windows()) for m in ctx.kept("audio")]
+
+        def bank(windows, row: int) -> WindowBank:
+            return WindowBank(windows, ctx.stats, row, keep_poses=False, adversarial=False,
+                              current=False, device=ctx.device)  # fmt: skip
+
+        self.banks = [bank(windows, row) for row, windows in inputs]
+        self.cross_banks: list[WindowBank] = []
+        if cross > 0 and inputs:
+            pool = [*inputs, (ctx.row, ctx.experience.windows())]
+            self.cross_banks = [
+                bank(windows, row) for row, _ in inputs for owner, windows in pool if owner != row
+            ]
+        for each in self.all_banks:
+            each.set_targets(*pseudo_targets(self.previous.generator, each.all(), centers, chunk))
         self.mix = SizeWeightedMix(self.banks) if self.banks else None
+        self.cross_mix = SizeWeightedMix(self.cross_banks) if self.cross_banks else None
+
+    @property
+    def all_banks(self) -> list[WindowBank]:
+        """The own-input banks, then the crossed ones."""
+        return [*self.banks, *self.cross_banks]
 
     def __len__(self) -> int:
         return len(self.banks)
 
     def sample(self, n: int, generator: torch.Generator) -> Batch:
-        """``n`` remembered windows with their pseudo targets G_{j-1}(X_old, e)."""
-        return self.mix.sample(n, generator)
+        """``n`` remembered windows with their pseudo targets G_{j-1}(X, e): ``round(n ·
+        cross)`` crossed pairs after the speakers' own inputs."""
+        n_cross = round(n * self.cross) if self.cross_mix is not None else 0
+        parts = []
+        if n - n_cross:
+            parts.append(self.mix.sample(n - n_cross, generator))
+        if n_cross:
+            parts.append(self.cross_mix.sample(n_cross, generator))
+        return merge_batches(parts)
 
 
 @register
@@ -120,8 +157,8 @@ class CDiffGAN(DiffGAN):
 
     def learn(self, ctx: LearningContext) -> StrategyOutcome:
         bank = ctx.new_bank()
-        memories = Reminiscences(ctx)
-        self.cache_encoder_features(ctx, bank, *memories.banks)  # frozen by default
+        memories = Reminiscences(ctx, cross=self.config.cross_reminiscences)
+        self.cache_encoder_features(ctx, bank, *memories.all_banks)  # frozen by default
         batch_size = self.config.batch_size
         n_new = new_speaker_rows(batch_size, len(memories) + 1, rule="floor")
         draw = Rehearsal(bank, memories if len(memories) else None, batch_size, n_new)

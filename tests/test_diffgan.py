@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from personalize.errors import ConfigError
 from personalize.strategies.cdiffgan import ccf_loss
 from personalize.strategies.diffgan import (
     diff_loss,
@@ -159,6 +160,40 @@ def test_remembered_pseudo_targets_come_from_the_previous_generator(tiny_agent, 
     assert torch.allclose(batch.target, expected)
     assert not bool(batch.adversarial.any()) and not bool(batch.current.any())
     assert np.all(batch.speaker.numpy() == 1)
+
+
+def test_cross_reminiscences_pair_old_speakers_with_other_inputs(tiny_agent, tiny_corpus):
+    from personalize.strategies.base import LearningContext
+    from personalize.strategies.cdiffgan import Reminiscences
+
+    for i in (0, 1):
+        name, exp = _exp(tiny_corpus, i)
+        tiny_agent.learn_speaker(name, exp, strategy="cdiffgan", **FAST)
+    model, (_, new) = tiny_agent.model, _exp(tiny_corpus, 2)
+    ctx = LearningContext(
+        model=model.clone(), previous=model, stats=tiny_agent.stats, experience=new,
+        speaker="next", row=model.num_speakers, old_rows=[0, 1, 2], memory=tiny_agent.memory,
+        device=model.device,
+    )  # fmt: skip
+    own = {int(m.row): m.windows().audio for m in ctx.kept("audio")}
+    assert sorted(own) == [1, 2]
+    plain = Reminiscences(ctx)
+    assert plain.cross_banks == [] and len(plain.sample(8, torch.Generator()).audio) == 8
+    rem = Reminiscences(ctx, cross=0.25)
+    # each old speaker with the other old speaker's inputs and with the new speaker's
+    assert sorted(b.speaker_row for b in rem.cross_banks) == [1, 1, 2, 2]
+    batch = rem.sample(8, torch.Generator().manual_seed(0))
+    expected, _ = model.generator(batch.audio, batch.speaker, batch.text)
+    torch.testing.assert_close(batch.target, expected)
+    assert not bool(batch.adversarial.any()) and not bool(batch.current.any())
+
+    def owner(audio: torch.Tensor, row: int) -> bool:
+        return any(bool((torch.from_numpy(w) == audio).all()) for w in own[row])
+
+    crossed = [not owner(a, int(r)) for a, r in zip(batch.audio, batch.speaker)]
+    assert crossed == [False] * 6 + [True] * 2  # round(8 · 0.25) crossed rows, drawn last
+    with pytest.raises(ConfigError, match="cross_reminiscences"):
+        tiny_agent.learn_speaker("next", new, strategy="cdiffgan", cross_reminiscences=1.5)
 
 
 @pytest.mark.parametrize("mixture", ["soft", "hard"])
