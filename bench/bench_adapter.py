@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import Checkpoints, default_source, saved_source  # noqa: E402
+from common import Checkpoints, add_source_option, default_source, source_agent  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
 
@@ -41,7 +41,7 @@ def _timed(fn, repeat: int = 7) -> float:
 
 
 def cost(args) -> None:
-    agent = default_source() if args.source is None else saved_source(args.source)
+    agent = source_agent(args.source, verbose=True)
     corpus = synthetic.make_corpus(seed=0)
     target = corpus.targets[0]
     exp = target.train.subset(minutes=2, seed=0)
@@ -119,8 +119,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="what", required=True)
     k = sub.add_parser("cost")
-    k.add_argument("--source", type=Path, default=None,
-                   help="a saved source agent (default: the cached default source)")  # fmt: skip
+    add_source_option(k)
     p = sub.add_parser("parallel")
     p.add_argument("--workers", type=int, default=2)
     c = sub.add_parser("curve")

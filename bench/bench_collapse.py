@@ -34,7 +34,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import default_source, saved_source  # noqa: E402
+from common import add_source_option, source_agent  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
 from personalize.augment import AudioMasking, RandomCrop, TimeStretch  # noqa: E402
@@ -85,13 +85,7 @@ def main() -> None:
     parser.add_argument("--checkpoints", default="300,600,1200,2400")
     parser.add_argument("--variant", action="append", default=None)
     parser.add_argument("--out", type=Path, default=None, help="JSON file for every point")
-    parser.add_argument(
-        "--source",
-        type=Path,
-        default=None,
-        help="a saved source agent to learn from (e.g. a benchmark run's source/), instead "
-        "of the cached default source",
-    )
+    add_source_option(parser)
     args = parser.parse_args()
     at = [int(x) for x in args.checkpoints.split(",")]
     corpus = synthetic.make_corpus(seed=0)
@@ -99,9 +93,7 @@ def main() -> None:
 
     def new_source():
         """A private copy of the source, so that every variant starts from the same model."""
-        if args.source is None:
-            return default_source(seed=0, verbose=False)
-        return saved_source(args.source)
+        return source_agent(args.source)
 
     source = new_source()
     base, points = {}, []

@@ -11,7 +11,10 @@ predecessor imperfectly and the copies compound); if it shrinks on held-out clip
 rehearsal holds the windows it sees and the shared weights drift elsewhere.
 
 Each ``--variant`` overrides strategy settings as in ``bench_collapse.py``
-(``name:key=value;key=value``, JSON values).
+(``name:key=value;key=value``, JSON values). The bench-only key ``remembered_real=true`` adds
+a loop plugin that shows the remembered rows (every row not of the new speaker, with its
+pseudo target) to the discriminator as real data and puts them under L_adv, as MeRGAN-JTR
+treats its pseudo pairs: a target for the spread of the old speakers' poses, not only a copy.
 
 Usage::
 
@@ -29,16 +32,25 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_collapse import parse_variant  # noqa: E402
-from common import default_source, saved_source  # noqa: E402
+from common import add_source_option, source_agent  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
+from personalize.training import LoopPlugin  # noqa: E402
 
 KEYS = ("pck", "diversity", "grounding_pck")
+
+
+class RememberedAsReal(LoopPlugin):
+    """Marks every row that is not the new speaker's as ``adversarial`` (D sees it as real)."""
+
+    def transform_batch(self, loop, batch):
+        return replace(batch, adversarial=batch.adversarial | ~batch.current)
 
 
 def main() -> None:
@@ -48,13 +60,7 @@ def main() -> None:
     parser.add_argument("--strategy", default="cdiffgan")
     parser.add_argument("--variant", action="append", default=None)
     parser.add_argument("--out", type=Path, default=None, help="JSON file for every score")
-    parser.add_argument(
-        "--source",
-        type=Path,
-        default=None,
-        help="a saved source agent (e.g. a benchmark run's source/), instead of the cached "
-        "default source; it is copied, never changed",
-    )
+    add_source_option(parser)
     args = parser.parse_args()
     corpus = synthetic.make_corpus(seed=0)
     targets = {t.name: t for t in corpus.targets}
@@ -65,16 +71,14 @@ def main() -> None:
     subsets = {name: targets[name].train.subset(minutes=2, seed=args.seed) for name in order}
     points = []
     for variant, settings in [parse_variant(v) for v in args.variant or ["default:"]]:
-        agent = (
-            default_source(seed=0, verbose=False)
-            if args.source is None
-            else saved_source(args.source)
-        )
+        agent = source_agent(args.source)
+        settings = dict(settings)
+        plugins = [RememberedAsReal()] if settings.pop("remembered_real", False) else []
         for after, name in enumerate(order):
             start = time.perf_counter()
             agent.learn_speaker(
                 name, subsets[name], strategy=args.strategy, holdout=0.0, seed=args.seed,
-                **settings,
+                plugins=plugins, **settings,
             )  # fmt: skip
             print(f"# {variant}: learned {name} in {time.perf_counter() - start:.0f} s", flush=True)
             for old in order[: after + 1]:

@@ -67,6 +67,23 @@ def cached_pretrained(
     return _detached(agent)
 
 
+def add_source_option(parser) -> None:
+    """``--source``: a saved source agent to learn from instead of the cached default source."""
+    parser.add_argument(
+        "--source",
+        type=Path,
+        default=None,
+        help="a saved source agent (e.g. a benchmark run's source/), copied and never changed; "
+        "default: the cached default source",
+    )
+
+
+def source_agent(path: Path | None, verbose: bool = False) -> Agent:
+    """A private copy of the source agent saved at ``path``, or of the cached default source
+    (seed 0) when ``path`` is None: what ``--source`` (:func:`add_source_option`) selects."""
+    return default_source(seed=0, verbose=verbose) if path is None else saved_source(path)
+
+
 def saved_source(path: Path) -> Agent:
     """A private copy of the source agent saved at ``path`` (e.g. a benchmark run's
     ``source/``), so that numbers compare with that run's cells."""
