@@ -15,6 +15,8 @@ Each ``--variant`` overrides strategy settings as in ``bench_collapse.py``
 a loop plugin that shows the remembered rows (every row not of the new speaker, with its
 pseudo target) to the discriminator as real data and puts them under L_adv, as MeRGAN-JTR
 treats its pseudo pairs: a target for the spread of the old speakers' poses, not only a copy.
+``remembered_noise_free=true`` zeroes the training noise of the remembered rows, so that the
+learning generator sees what G_{j-1} saw when it made their targets (noise 0).
 
 Usage::
 
@@ -53,6 +55,13 @@ class RememberedAsReal(LoopPlugin):
         return replace(batch, adversarial=batch.adversarial | ~batch.current)
 
 
+class NoiseFreeRemembered(LoopPlugin):
+    """Zeroes the training noise of every row that is not the new speaker's."""
+
+    def transform_noise(self, loop, noise):
+        return noise * loop.batch.current.to(noise.dtype).unsqueeze(1).to(noise.device)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--speakers", default="oliver,maher,chemistry,ytch_prof")
@@ -74,6 +83,8 @@ def main() -> None:
         agent = source_agent(args.source)
         settings = dict(settings)
         plugins = [RememberedAsReal()] if settings.pop("remembered_real", False) else []
+        if settings.pop("remembered_noise_free", False):
+            plugins.append(NoiseFreeRemembered())
         for after, name in enumerate(order):
             start = time.perf_counter()
             agent.learn_speaker(
