@@ -32,7 +32,8 @@ Notes on the implementation:
   speaker's inputs (the new speaker's windows, or another old speaker's remembered ones),
   targeted by G_{j-1} in the same way, as Learning without Forgetting distils the old model on
   new inputs. It anchors each old speaker on more speech than its own 2 minutes (issue 11:
-  an old speaker's motion shrinks on held-out speech while its PCK holds).
+  an old speaker's motion shrinks on held-out speech while its PCK holds). Measured, it does not
+  keep that motion (docs/results.md, "Where cdiffgan's speakers lose their motion").
 """
 
 from __future__ import annotations

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from personalize.errors import ConfigError
 from personalize.strategies.cdiffgan import ccf_loss
 from personalize.strategies.diffgan import (
     diff_loss,
@@ -13,6 +12,8 @@ from personalize.strategies.diffgan import (
     shift_mask,
     trainable_parameters,
 )
+
+from personalize.errors import ConfigError
 
 FAST = dict(iterations=16, shift_steps=5)
 
@@ -190,7 +191,7 @@ def test_cross_reminiscences_pair_old_speakers_with_other_inputs(tiny_agent, tin
     def owner(audio: torch.Tensor, row: int) -> bool:
         return any(bool((torch.from_numpy(w) == audio).all()) for w in own[row])
 
-    crossed = [not owner(a, int(r)) for a, r in zip(batch.audio, batch.speaker)]
+    crossed = [not owner(a, int(r)) for a, r in zip(batch.audio, batch.speaker, strict=True)]
     assert crossed == [False] * 6 + [True] * 2  # round(8 · 0.25) crossed rows, drawn last
     with pytest.raises(ConfigError, match="cross_reminiscences"):
         tiny_agent.learn_speaker("next", new, strategy="cdiffgan", cross_reminiscences=1.5)
