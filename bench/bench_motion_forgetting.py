@@ -17,6 +17,10 @@ pseudo target) to the discriminator as real data and puts them under L_adv, as M
 treats its pseudo pairs: a target for the spread of the old speakers' poses, not only a copy.
 ``remembered_noise_free=true`` zeroes the training noise of the remembered rows, so that the
 learning generator sees what G_{j-1} saw when it made their targets (noise 0).
+``own_anchors=true`` replaces each remembered row's target G_{j-1}(X, e) by the poses the
+generator made for it right after that speaker was learned (G_i, computed once and held for
+the run, which a product would have to store): rehearsal then copies the speaker's own
+generator instead of a copy of a copy, which tells whether the copies compound.
 
 Usage::
 
@@ -43,6 +47,7 @@ from bench_collapse import parse_variant  # noqa: E402
 from common import add_source_option, source_agent  # noqa: E402
 
 from personalize import synthetic  # noqa: E402
+from personalize.batching import WindowBank, pseudo_targets  # noqa: E402
 from personalize.training import LoopPlugin  # noqa: E402
 
 KEYS = ("pck", "diversity", "grounding_pck")
@@ -53,6 +58,38 @@ class RememberedAsReal(LoopPlugin):
 
     def transform_batch(self, loop, batch):
         return replace(batch, adversarial=batch.adversarial | ~batch.current)
+
+
+class OwnAnchors(LoopPlugin):
+    """Remembered rows' targets from the generator right after their speaker was learned."""
+
+    def __init__(self):
+        self.anchors: dict[tuple[int, bytes], tuple] = {}
+
+    def add(self, agent, name: str) -> None:
+        """Hold G_i's poses (and mode labels) for every kept window of ``name``, just learned."""
+        memory = agent.memory[name]
+        row = agent.registry.get(name).row
+        bank = WindowBank(memory.windows(), agent.stats, row, keep_poses=False)
+        centers = agent.model.mode_centers.cpu().numpy()
+        poses, modes = pseudo_targets(agent.model.generator, bank.all(), centers)
+        for i in range(len(bank)):
+            key = (row, bank.audio[i].numpy().tobytes())
+            self.anchors[key] = (poses[i], None if modes is None else modes[i])
+
+    def transform_batch(self, loop, batch):
+        rows = (~batch.current).nonzero().flatten().tolist()
+        if not rows:
+            return batch
+        target = batch.target.clone()
+        modes = None if batch.modes is None else batch.modes.clone()
+        for i in rows:
+            key = (int(batch.speaker[i]), batch.audio[i].cpu().numpy().tobytes())
+            pose, mode = self.anchors[key]  # a KeyError here: a row this run never anchored
+            target[i] = pose.to(target.device)
+            if modes is not None:
+                modes[i] = mode.to(modes.device)
+        return replace(batch, target=target, modes=modes)
 
 
 class NoiseFreeRemembered(LoopPlugin):
@@ -85,6 +122,9 @@ def main() -> None:
         plugins = [RememberedAsReal()] if settings.pop("remembered_real", False) else []
         if settings.pop("remembered_noise_free", False):
             plugins.append(NoiseFreeRemembered())
+        anchors = OwnAnchors() if settings.pop("own_anchors", False) else None
+        if anchors is not None:
+            plugins.append(anchors)
         for after, name in enumerate(order):
             start = time.perf_counter()
             agent.learn_speaker(
@@ -92,6 +132,8 @@ def main() -> None:
                 plugins=plugins, **settings,
             )  # fmt: skip
             print(f"# {variant}: learned {name} in {time.perf_counter() - start:.0f} s", flush=True)
+            if anchors is not None:
+                anchors.add(agent, name)
             for old in order[: after + 1]:
                 for split, data in (("test", targets[old].test), ("train", subsets[old])):
                     scores = agent.evaluate(data, old)
