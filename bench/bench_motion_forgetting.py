@@ -21,6 +21,11 @@ learning generator sees what G_{j-1} saw when it made their targets (noise 0).
 generator made for it right after that speaker was learned (G_i, computed once and held for
 the run, which a product would have to store): rehearsal then copies the speaker's own
 generator instead of a copy of a copy, which tells whether the copies compound.
+``copy_only=true`` learns the first speaker as usual and then nothing new: in every later learn
+the new speaker's rows get the starting generator's own poses as targets and are hidden from
+D, so every step trains G to copy itself. If old speakers'
+motion shrinks even then, the copy itself shrinks it, not the new speaker's learning. (The
+speaker is still registered; its scores then say nothing.)
 
 Usage::
 
@@ -35,6 +40,7 @@ experience, and each one's forgetting (score right after learning minus final sc
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
 import time
@@ -92,6 +98,28 @@ class OwnAnchors(LoopPlugin):
         return replace(batch, target=target, modes=modes)
 
 
+class CopyOnly(LoopPlugin):
+    """New-speaker rows targeted by the generator as the learn started, and not adversarial."""
+
+    def before_training(self, loop) -> None:
+        self.start = copy.deepcopy(loop.generator).eval()
+        self.centers = loop.model.mode_centers.cpu().numpy()
+
+    def transform_batch(self, loop, batch):
+        new = batch.current
+        if not bool(new.any()):
+            return batch
+        part = replace(batch.select(new), audio_features=None)
+        poses, modes = pseudo_targets(self.start, part, self.centers)
+        target = batch.target.clone()
+        target[new] = poses
+        labels = None
+        if batch.modes is not None:
+            labels = batch.modes.clone()
+            labels[new] = modes
+        return replace(batch, target=target, modes=labels, adversarial=batch.adversarial & ~new)
+
+
 class NoiseFreeRemembered(LoopPlugin):
     """Zeroes the training noise of every row that is not the new speaker's."""
 
@@ -122,6 +150,7 @@ def main() -> None:
         plugins = [RememberedAsReal()] if settings.pop("remembered_real", False) else []
         if settings.pop("remembered_noise_free", False):
             plugins.append(NoiseFreeRemembered())
+        copy_only = settings.pop("copy_only", False)
         anchors = OwnAnchors() if settings.pop("own_anchors", False) else None
         if anchors is not None:
             plugins.append(anchors)
@@ -129,7 +158,7 @@ def main() -> None:
             start = time.perf_counter()
             agent.learn_speaker(
                 name, subsets[name], strategy=args.strategy, holdout=0.0, seed=args.seed,
-                plugins=plugins, **settings,
+                plugins=[*plugins, *([CopyOnly()] if copy_only and after else [])], **settings,
             )  # fmt: skip
             print(f"# {variant}: learned {name} in {time.perf_counter() - start:.0f} s", flush=True)
             if anchors is not None:
