@@ -252,15 +252,8 @@ class LowRankDecay(DecayToStart):
     speaker's rest pose and scale, move freely; only the weight deltas, where the 2 minutes
     are memorized, are pulled back to the source."""
 
-    def before_training(self, loop) -> None:
-        self.chosen = [p for p in loop.g_params if p.dim() == 2]
-        self.start = [p.detach().clone() for p in self.chosen]
-
-    @torch.no_grad()
-    def after_g_step(self, loop) -> None:
-        lr = loop.g_opt.param_groups[0]["lr"]
-        for p, w0 in zip(self.chosen, self.start, strict=True):
-            p.sub_(p - w0, alpha=lr * self.rate)
+    def decayed(self, loop) -> list:
+        return [p for p in loop.g_params if p.dim() == 2]
 
 
 def learn_one(source: Agent, target, seed: int, settings: dict, in_place: bool = False) -> dict:

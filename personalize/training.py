@@ -866,22 +866,28 @@ class DecayToStart(LoopPlugin):
         if not (math.isfinite(rate) and rate >= 0.0):
             raise ConfigError(f"decay rate must be finite and >= 0, got {rate}")
         self.rate = rate
+        self.params: list[torch.Tensor] = []
         self.start: list[torch.Tensor] = []
 
+    def decayed(self, loop: GanLoop) -> list[torch.Tensor]:
+        """The parameters to decay: every trained generator parameter (a subclass may narrow)."""
+        return list(loop.g_params)
+
     def before_training(self, loop: GanLoop) -> None:
-        self.start = [p.detach().clone() for p in loop.g_params]
+        self.params = self.decayed(loop)
+        self.start = [p.detach().clone() for p in self.params]
 
     @torch.no_grad()
     def after_g_step(self, loop: GanLoop) -> None:
         lr = loop.g_opt.param_groups[0]["lr"]
-        for p, w0 in zip(loop.g_params, self.start, strict=True):
+        for p, w0 in zip(self.params, self.start, strict=True):
             p.sub_(p - w0, alpha=lr * self.rate)
 
     def after_training(self, loop: GanLoop) -> None:
-        self.start = []
+        self.params, self.start = [], []
 
     def on_exception(self, loop: GanLoop, error: BaseException) -> None:
-        self.start = []
+        self.params, self.start = [], []
 
 
 # ---------------------------------------------------------------------------------------------
