@@ -1,0 +1,152 @@
+"""What a linear readout of the frozen source model's features learns from 2 minutes (issue 11).
+
+``bench/bench_probe.py`` asks how much of the speech's acoustic context the source model's
+features carry, with probes fitted on a speaker's whole train split and the corpus's true
+labels. This script asks the question a strategy faces: given only the speaker's 2 training
+minutes (the benchmark's subset, windows at the training hop), how well does the best *linear*
+map from the frozen features to the poses do on held-out speech? Per frame, a ridge regression
+from the features (``encoder``: the audio encoder's output; ``unet``: the U-Net's, with the
+source speaker's style row, what the decoder reads), alone (``±0``) or with the frames 2 and 4
+steps either side stacked beside them (``±4``), to the z-normalized poses. The ridge penalty
+is chosen by 4-fold cross-validation *inside* the 2 minutes (folds of whole windows, L1 error),
+never on the held-out clips. Scored as the benchmark scores, beside the median pose.
+
+A strategy that trains the decoder on the same 2 minutes should beat this readout; where the
+readout already matches the strategy, the frozen features are what limit it. With
+``--adapter`` the script also learns the default adapter on the same subset (from a private
+copy of the source, torch seeded with the subset's seed) and scores it alone and averaged, pose
+by pose, with the ``unet±4`` readout (``adapter+readout``): whether the two err differently.
+
+Usage::
+
+    python bench/bench_readout.py --source runs/synthetic-2min/source --seeds 0,1,2
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import statistics
+from pathlib import Path
+
+import numpy as np
+import torch
+from sklearn.linear_model import Ridge
+from sklearn.model_selection import GroupKFold
+
+from personalize import Agent, synthetic
+from personalize.baselines import median_baseline
+from personalize.continual import Task, score_learned
+from personalize.data.experience import HOP, WINDOW
+from personalize.evaluation import evaluation_windows, score_windows
+
+ALPHAS = np.logspace(0, 5, 11)
+FOLDS = 4
+READOUTS = tuple(f"{kind}±{reach}" for kind in ("encoder", "unet") for reach in (0, 4))
+
+
+@torch.no_grad()
+def frame_features(agent: Agent, audio: np.ndarray, kind: str) -> np.ndarray:
+    """``(W, 64, hidden)`` features of each window's frames: the encoder's or the U-Net's."""
+    generator = agent.model.generator.eval()
+    a = torch.from_numpy(audio)
+    if kind == "encoder":
+        features = generator.encode_audio(a)
+    else:
+        features = generator.encode(a, torch.zeros(len(a), dtype=torch.long)).features
+    return features.permute(0, 2, 1).numpy()
+
+
+def with_context(features: np.ndarray, reach: int) -> np.ndarray:
+    """Each frame's features with those ``reach`` and ``reach / 2`` frames either side
+    stacked beside them (edge frames repeat at a window's edge)."""
+    if reach == 0:
+        return features
+    offsets = np.arange(-reach, reach + 1, max(1, reach // 2))
+    near = np.clip(np.arange(features.shape[1])[:, None] + offsets[None], 0, features.shape[1] - 1)
+    return features[:, near].reshape(features.shape[0], features.shape[1], -1)
+
+
+def fit_readout(x: np.ndarray, y: np.ndarray, groups: np.ndarray) -> Ridge:
+    """The ridge with the penalty of least cross-validated L1 error (folds by ``groups``)."""
+    errors = []
+    for alpha in ALPHAS:
+        error = 0.0
+        for fit, held in GroupKFold(FOLDS).split(x, y, groups):
+            guess = Ridge(alpha=alpha).fit(x[fit], y[fit]).predict(x[held])
+            error += float(np.abs(guess - y[held]).mean())
+        errors.append(error)
+    return Ridge(alpha=ALPHAS[int(np.argmin(errors))]).fit(x, y)
+
+
+def _summary(scores: dict[str, float], **extra: float) -> dict[str, float]:
+    keep = ("pck", "diversity", "grounding_pck")
+    return {**{k: float(scores[k]) for k in keep}, **extra}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--source", type=Path, required=True, help="a saved source agent")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--targets", default="oliver,maher,chemistry,ytch_prof")
+    parser.add_argument("--adapter", action="store_true", help="also learn the default adapter")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    agent = Agent.load(args.source, device="cpu")
+    stats = agent.stats
+    corpus = synthetic.make_corpus(seed=0)
+    rows = []
+    readouts = (*READOUTS, "adapter", "adapter+readout") if args.adapter else READOUTS
+    for name in args.targets.split(","):
+        speaker = corpus.speaker(name)
+        test = evaluation_windows(speaker.test)
+        test_features = {k: frame_features(agent, test.audio, k) for k in ("encoder", "unet")}
+        for seed in [int(s) for s in args.seeds.split(",")]:
+            subset = speaker.train.subset(minutes=2, seed=seed)
+            train = subset.windows(length=WINDOW, hop=HOP)
+            y = stats.encode(train.poses).reshape(len(train.poses) * WINDOW, -1)
+            # Folds of whole 64-frame windows' frames (neighbouring windows overlap, so
+            # each fold takes a run of them).
+            groups = np.repeat(np.arange(len(train.poses)) * FOLDS // len(train.poses), WINDOW)
+            median = score_windows(median_baseline(subset, speaker.test), test, stats)
+            row = {"speaker": name, "seed": seed, "median": median["pck"]}
+            for readout in READOUTS:
+                kind, reach = readout.split("±")
+                x = with_context(frame_features(agent, train.audio, kind), int(reach))
+                xt = with_context(test_features[kind], int(reach))
+                x, xt = x.reshape(-1, x.shape[-1]), xt.reshape(-1, xt.shape[-1])
+                mean, std = x.mean(axis=0), x.std(axis=0) + 1e-6
+                ridge = fit_readout((x - mean) / std, y, groups)
+                guess = ridge.predict((xt - mean) / std).astype(np.float32)
+                poses = stats.decode(guess.reshape(len(test.poses), WINDOW, -1))
+                scores = score_windows(poses, test, stats)
+                row[readout] = _summary(scores, alpha=float(ridge.alpha))
+            if args.adapter:
+                learner = copy.deepcopy(agent)
+                learner.path = None
+                torch.manual_seed(seed)
+                learner.learn_speaker(name, subset, strategy="adapter", seed=seed, holdout=0.0)
+                _, made = score_learned(learner, [Task(name, subset, speaker.test)], 1)
+                made = made[name].reshape(test.poses.shape)
+                row["adapter"] = _summary(score_windows(made, test, stats))
+                both = (made + poses) / 2  # ``poses``: the unet±4 readout, the last one made
+                row["adapter+readout"] = _summary(score_windows(both, test, stats))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    print(f"\n{'speaker':>10} {'median':>7} " + " ".join(f"{r:>22}" for r in readouts))
+    print(f"{'':>10} {'PCK':>7} " + " ".join(f"{'PCK / div / gap':>22}" for _ in readouts))
+    for name in args.targets.split(","):
+        mine = [r for r in rows if r["speaker"] == name]
+        cells = []
+        for readout in readouts:
+            m = {k: statistics.mean(r[readout][k] for r in mine) for k in mine[0][readout]}
+            cells.append(f"{m['pck']:.3f} / {m['diversity']:.2f} / {m['grounding_pck']:.3f}")
+        median = statistics.mean(r["median"] for r in mine)
+        print(f"{name:>10} {median:>7.3f} " + " ".join(f"{c:>22}" for c in cells))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
