@@ -15,7 +15,9 @@ A strategy that trains the decoder on the same 2 minutes should beat this readou
 readout already matches the strategy, the frozen features are what limit it. With
 ``--adapter`` the script also learns the default adapter on the same subset (from a private
 copy of the source, torch seeded with the subset's seed) and scores it alone and averaged, pose
-by pose, with the ``unet±4`` readout (``adapter+readout``): whether the two err differently.
+by pose, with the ``unet±4`` readout (``adapter+readout``): whether the two err differently;
+and averaged with the median pose (``adapter+median``, the adapter's motion halved): how much
+of that average's gain is plain shrinkage towards the rest pose.
 
 Usage::
 
@@ -97,7 +99,8 @@ def main() -> None:
     stats = agent.stats
     corpus = synthetic.make_corpus(seed=0)
     rows = []
-    readouts = (*READOUTS, "adapter", "adapter+readout") if args.adapter else READOUTS
+    adapter_rows = ("adapter", "adapter+readout", "adapter+median")
+    readouts = (*READOUTS, *adapter_rows) if args.adapter else READOUTS
     for name in args.targets.split(","):
         speaker = corpus.speaker(name)
         test = evaluation_windows(speaker.test)
@@ -109,7 +112,8 @@ def main() -> None:
             # Folds of whole 64-frame windows' frames (neighbouring windows overlap, so
             # each fold takes a run of them).
             groups = np.repeat(np.arange(len(train.poses)) * FOLDS // len(train.poses), WINDOW)
-            median = score_windows(median_baseline(subset, speaker.test), test, stats)
+            median_poses = median_baseline(subset, speaker.test)
+            median = score_windows(median_poses, test, stats)
             row = {"speaker": name, "seed": seed, "median": median["pck"]}
             for readout in READOUTS:
                 kind, reach = readout.split("±")
@@ -132,6 +136,8 @@ def main() -> None:
                 row["adapter"] = _summary(score_windows(made, test, stats))
                 both = (made + poses) / 2  # ``poses``: the unet±4 readout, the last one made
                 row["adapter+readout"] = _summary(score_windows(both, test, stats))
+                halved = (made + median_poses) / 2
+                row["adapter+median"] = _summary(score_windows(halved, test, stats))
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"\n{'speaker':>10} {'median':>7} " + " ".join(f"{r:>22}" for r in readouts))
