@@ -19,6 +19,12 @@ by pose, with the ``unet±4`` readout (``adapter+readout``): whether the two err
 and averaged with the median pose (``adapter+median``, the adapter's motion halved): how much
 of that average's gain is plain shrinkage towards the rest pose.
 
+Every row's PCK is also split by what the speaker is doing (the corpus's own stroke envelopes,
+``plan_strokes``): frames inside a stroke (envelope weight ≥ 0.5), and frames at rest, these
+split again into rest while speaking (inside a syllable) and rest in a pause. A generator that
+gestures where the speaker rests loses PCK on the rest frames, one that misses or mistakes
+strokes on the stroke frames.
+
 Usage::
 
     python bench/bench_readout.py --source runs/synthetic-2min/source --seeds 0,1,2
@@ -41,7 +47,11 @@ from personalize import Agent, synthetic
 from personalize.baselines import median_baseline
 from personalize.continual import Task, score_learned
 from personalize.data.experience import HOP, WINDOW
+from personalize.data.poses import FPS
 from personalize.evaluation import evaluation_windows, score_windows
+from personalize.metrics import pck
+from personalize.synthetic.body import _bump_weights
+from personalize.synthetic.gestures import plan_strokes
 
 ALPHAS = np.logspace(0, 5, 11)
 FOLDS = 4
@@ -82,9 +92,35 @@ def fit_readout(x: np.ndarray, y: np.ndarray, groups: np.ndarray) -> Ridge:
     return Ridge(alpha=ALPHAS[int(np.argmin(errors))]).fit(x, y)
 
 
-def _summary(scores: dict[str, float], **extra: float) -> dict[str, float]:
+def frame_phases(speaker: synthetic.SpeakerData) -> np.ndarray:
+    """``(N, 64)`` phase of every frame of the test split's evaluation windows: 0 inside a
+    stroke (the speaker's stroke envelopes sum to at least 0.5), 1 at rest inside a syllable,
+    2 at rest in a pause."""
+    windows = []
+    for i in range(len(speaker.specs("test"))):
+        clip = speaker.synthesize("test", i, features=False)
+        ev = clip.events
+        t = np.arange(len(clip.poses)) / FPS
+        active = _bump_weights(t, plan_strokes(speaker.style, ev)).sum(axis=1) >= 0.5
+        inside = (t[:, None] >= ev.onset) & (t[:, None] < ev.onset + ev.duration)
+        phase = np.where(active, 0, np.where(inside.any(axis=1), 1, 2))
+        windows += [phase[s : s + WINDOW] for s in range(0, len(t) - WINDOW + 1, WINDOW)]
+    return np.stack(windows)
+
+
+PHASES = ("stroke", "rest_speaking", "rest_pause")
+
+
+def summary(pred: np.ndarray, test, stats, phase: np.ndarray, **extra) -> dict[str, float]:
+    """The scores reported for ``pred``: PCK, diversity and grounding gap as the benchmark
+    scores them, PCK in each of :data:`PHASES` (:func:`frame_phases`) and at rest overall."""
+    scores = score_windows(pred, test, stats)
     keep = ("pck", "diversity", "grounding_pck")
-    return {**{k: float(scores[k]) for k in keep}, **extra}
+    phases = {
+        f"pck_{n}": pck(pred[phase == k], test.poses[phase == k]) for k, n in enumerate(PHASES)
+    }
+    phases["pck_rest"] = pck(pred[phase > 0], test.poses[phase > 0])
+    return {**{k: float(scores[k]) for k in keep}, **phases, **extra}
 
 
 def main() -> None:
@@ -104,6 +140,10 @@ def main() -> None:
     for name in args.targets.split(","):
         speaker = corpus.speaker(name)
         test = evaluation_windows(speaker.test)
+        phase = frame_phases(speaker)
+        assert phase.shape == test.poses.shape[:2]
+        shares = np.bincount(phase.ravel(), minlength=len(PHASES)) / phase.size
+
         test_features = {k: frame_features(agent, test.audio, k) for k in ("encoder", "unet")}
         for seed in [int(s) for s in args.seeds.split(",")]:
             subset = speaker.train.subset(minutes=2, seed=seed)
@@ -113,8 +153,9 @@ def main() -> None:
             # each fold takes a run of them).
             groups = np.repeat(np.arange(len(train.poses)) * FOLDS // len(train.poses), WINDOW)
             median_poses = median_baseline(subset, speaker.test)
-            median = score_windows(median_poses, test, stats)
-            row = {"speaker": name, "seed": seed, "median": median["pck"]}
+            median = summary(median_poses, test, stats, phase)
+            row = {"speaker": name, "seed": seed, "median": median["pck"], "median_pose": median}
+            row["phase_shares"] = dict(zip(PHASES, shares.tolist(), strict=True))
             for readout in READOUTS:
                 kind, reach = readout.split("±")
                 x = with_context(frame_features(agent, train.audio, kind), int(reach))
@@ -124,8 +165,7 @@ def main() -> None:
                 ridge = fit_readout((x - mean) / std, y, groups)
                 guess = ridge.predict((xt - mean) / std).astype(np.float32)
                 poses = stats.decode(guess.reshape(len(test.poses), WINDOW, -1))
-                scores = score_windows(poses, test, stats)
-                row[readout] = _summary(scores, alpha=float(ridge.alpha))
+                row[readout] = summary(poses, test, stats, phase, alpha=float(ridge.alpha))
             if args.adapter:
                 learner = copy.deepcopy(agent)
                 learner.path = None
@@ -133,11 +173,11 @@ def main() -> None:
                 learner.learn_speaker(name, subset, strategy="adapter", seed=seed, holdout=0.0)
                 _, made = score_learned(learner, [Task(name, subset, speaker.test)], 1)
                 made = made[name].reshape(test.poses.shape)
-                row["adapter"] = _summary(score_windows(made, test, stats))
+                row["adapter"] = summary(made, test, stats, phase)
                 both = (made + poses) / 2  # ``poses``: the unet±4 readout, the last one made
-                row["adapter+readout"] = _summary(score_windows(both, test, stats))
+                row["adapter+readout"] = summary(both, test, stats, phase)
                 halved = (made + median_poses) / 2
-                row["adapter+median"] = _summary(score_windows(halved, test, stats))
+                row["adapter+median"] = summary(halved, test, stats, phase)
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"\n{'speaker':>10} {'median':>7} " + " ".join(f"{r:>22}" for r in readouts))
@@ -150,6 +190,18 @@ def main() -> None:
             cells.append(f"{m['pck']:.3f} / {m['diversity']:.2f} / {m['grounding_pck']:.3f}")
         median = statistics.mean(r["median"] for r in mine)
         print(f"{name:>10} {median:>7.3f} " + " ".join(f"{c:>22}" for c in cells))
+    print("\nPCK in a stroke / at rest while speaking / at rest in a pause (share of frames)")
+    print(
+        f"{'speaker':>10} {'shares':>16} {'median':>21} " + " ".join(f"{r:>21}" for r in readouts)
+    )
+    for name in args.targets.split(","):
+        mine = [r for r in rows if r["speaker"] == name]
+        cells = []
+        for readout in ("median_pose", *readouts):
+            parts = [statistics.mean(r[readout][f"pck_{p}"] for r in mine) for p in PHASES]
+            cells.append(" / ".join(f"{v:.3f}" for v in parts))
+        share = " / ".join(f"{mine[0]['phase_shares'][p]:.2f}" for p in PHASES)
+        print(f"{name:>10} {share:>16} " + " ".join(f"{c:>21}" for c in cells))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 
