@@ -14,10 +14,11 @@ never on the held-out clips. Scored as the benchmark scores, beside the median p
 A strategy that trains the decoder on the same 2 minutes should beat this readout; where the
 readout already matches the strategy, the frozen features are what limit it. With
 ``--adapter`` the script also learns the default adapter on the same subset (from a private
-copy of the source, torch seeded with the subset's seed) and scores it alone and averaged, pose
-by pose, with the ``unet±4`` readout (``adapter+readout``): whether the two err differently;
-and averaged with the median pose (``adapter+median``, the adapter's motion halved): how much
-of that average's gain is plain shrinkage towards the rest pose.
+copy of the source, torch seeded with the subset's seed) and scores it alone, averaged pose by
+pose with the ``unet±4`` readout (``adapter+readout``: whether the two err differently), and
+averaged with the median pose (``adapter+median``, the adapter's motion halved: how much of
+that average's gain is plain shrinkage towards the rest pose). ``--strategy cdiffgan`` learns
+that strategy instead, each target first, under the same row names.
 
 Every row's PCK is also split by what the speaker is doing (the corpus's own stroke envelopes,
 ``plan_strokes``): frames inside a stroke (envelope weight ≥ 0.5), and frames at rest, these
@@ -129,6 +130,12 @@ def main() -> None:
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--targets", default="oliver,maher,chemistry,ytch_prof")
     parser.add_argument("--adapter", action="store_true", help="also learn the default adapter")
+    parser.add_argument(
+        "--strategy",
+        default="adapter",
+        help="with --adapter, the strategy to learn instead (default settings, learned first); "
+        "its rows keep the names adapter, adapter+readout and adapter+median",
+    )
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     agent = Agent.load(args.source, device="cpu")
@@ -170,7 +177,7 @@ def main() -> None:
                 learner = copy.deepcopy(agent)
                 learner.path = None
                 torch.manual_seed(seed)
-                learner.learn_speaker(name, subset, strategy="adapter", seed=seed, holdout=0.0)
+                learner.learn_speaker(name, subset, strategy=args.strategy, seed=seed, holdout=0.0)
                 _, made = score_learned(learner, [Task(name, subset, speaker.test)], 1)
                 made = made[name].reshape(test.poses.shape)
                 row["adapter"] = summary(made, test, stats, phase)
