@@ -128,7 +128,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--source", type=Path, required=True, help="a saved source agent")
     parser.add_argument("--seeds", default="0,1,2")
-    parser.add_argument("--targets", default="oliver,maher,chemistry,ytch_prof")
+    parser.add_argument(
+        "--corpus", choices=("synthetic", "check"), default="synthetic",
+        help="the default synthetic corpus, or bench/check_corpus.py's (real speakers' statistics)",
+    )  # fmt: skip
+    parser.add_argument("--targets", default=None, help="default: the corpus's targets")
     parser.add_argument("--adapter", action="store_true", help="also learn the default adapter")
     parser.add_argument(
         "--strategy",
@@ -140,11 +144,17 @@ def main() -> None:
     args = parser.parse_args()
     agent = Agent.load(args.source, device="cpu")
     stats = agent.stats
-    corpus = synthetic.make_corpus(seed=0)
+    if args.corpus == "check":
+        from check_corpus import make_check_corpus  # bench/, the script's folder
+
+        corpus = make_check_corpus(0)
+    else:
+        corpus = synthetic.make_corpus(seed=0)
+    targets = args.targets.split(",") if args.targets else [t.name for t in corpus.targets]
     rows = []
     adapter_rows = ("adapter", "adapter+readout", "adapter+median")
     readouts = (*READOUTS, *adapter_rows) if args.adapter else READOUTS
-    for name in args.targets.split(","):
+    for name in targets:
         speaker = corpus.speaker(name)
         test = evaluation_windows(speaker.test)
         phase = frame_phases(speaker)
@@ -189,7 +199,7 @@ def main() -> None:
             print(json.dumps(row), flush=True)
     print(f"\n{'speaker':>10} {'median':>7} " + " ".join(f"{r:>22}" for r in readouts))
     print(f"{'':>10} {'PCK':>7} " + " ".join(f"{'PCK / div / gap':>22}" for _ in readouts))
-    for name in args.targets.split(","):
+    for name in targets:
         mine = [r for r in rows if r["speaker"] == name]
         cells = []
         for readout in readouts:
@@ -201,7 +211,7 @@ def main() -> None:
     print(
         f"{'speaker':>10} {'shares':>16} {'median':>21} " + " ".join(f"{r:>21}" for r in readouts)
     )
-    for name in args.targets.split(","):
+    for name in targets:
         mine = [r for r in rows if r["speaker"] == name]
         cells = []
         for readout in ("median_pose", *readouts):
