@@ -24,7 +24,10 @@ Every row's PCK is also split by what the speaker is doing (the corpus's own str
 ``plan_strokes``): frames inside a stroke (envelope weight ≥ 0.5), and frames at rest, these
 split again into rest while speaking (inside a syllable) and rest in a pause. A generator that
 gestures where the speaker rests loses PCK on the rest frames, one that misses or mistakes
-strokes on the stroke frames.
+strokes on the stroke frames. To see whether the features could tell those phases apart, a
+logistic probe of stroke against rest while speaking is fitted on the ``±4`` features of the
+held-out frames themselves (5-fold cross-validation over runs of four windows; accuracy beside
+the majority class).
 
 Usage::
 
@@ -41,8 +44,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from sklearn.linear_model import Ridge
-from sklearn.model_selection import GroupKFold
+from sklearn.linear_model import LogisticRegression, Ridge
+from sklearn.model_selection import GroupKFold, cross_val_score
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
 
 from personalize import Agent, synthetic
 from personalize.baselines import median_baseline
@@ -124,6 +129,18 @@ def summary(pred: np.ndarray, test, stats, phase: np.ndarray, **extra) -> dict[s
     return {**{k: float(scores[k]) for k in keep}, **phases, **extra}
 
 
+def phase_probe(features: np.ndarray, phase: np.ndarray) -> tuple[float, float]:
+    """Cross-validated accuracy of a logistic probe of stroke (phase 0) against rest while
+    speaking (phase 1) from ``(N, 64, C)`` features of the same frames, and the majority
+    class's share."""
+    x, y = features.reshape(-1, features.shape[-1]), phase.reshape(-1)
+    groups = np.repeat(np.arange(len(features)) // 4, features.shape[1])
+    keep = y < 2
+    probe = make_pipeline(StandardScaler(), LogisticRegression(C=0.01, max_iter=2000))
+    scores = cross_val_score(probe, x[keep], y[keep], groups=groups[keep], cv=GroupKFold(5))
+    return float(scores.mean()), float(max(np.mean(y[keep] == 0), np.mean(y[keep] == 1)))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--source", type=Path, required=True, help="a saved source agent")
@@ -152,6 +169,7 @@ def main() -> None:
         corpus = synthetic.make_corpus(seed=0)
     targets = args.targets.split(",") if args.targets else [t.name for t in corpus.targets]
     rows = []
+    probes: dict[str, dict[str, tuple[float, float]]] = {}
     adapter_rows = ("adapter", "adapter+readout", "adapter+median")
     readouts = (*READOUTS, *adapter_rows) if args.adapter else READOUTS
     for name in targets:
@@ -162,6 +180,9 @@ def main() -> None:
         shares = np.bincount(phase.ravel(), minlength=len(PHASES)) / phase.size
 
         test_features = {k: frame_features(agent, test.audio, k) for k in ("encoder", "unet")}
+        probes[name] = {
+            kind: phase_probe(with_context(test_features[kind], 4), phase) for kind in test_features
+        }
         for seed in [int(s) for s in args.seeds.split(",")]:
             subset = speaker.train.subset(minutes=2, seed=seed)
             train = subset.windows(length=WINDOW, hop=HOP)
@@ -219,8 +240,14 @@ def main() -> None:
             cells.append(" / ".join(f"{v:.3f}" for v in parts))
         share = " / ".join(f"{mine[0]['phase_shares'][p]:.2f}" for p in PHASES)
         print(f"{name:>10} {share:>16} " + " ".join(f"{c:>21}" for c in cells))
+    print("\nProbe of stroke against rest while speaking, held-out frames (majority class)")
+    for name, by_kind in probes.items():
+        cells = " ".join(
+            f"{k}±4 {acc:.3f} ({majority:.3f})" for k, (acc, majority) in by_kind.items()
+        )
+        print(f"{name:>10} {cells}")
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+        args.json.write_text(json.dumps({"rows": rows, "phase_probes": probes}, indent=1))
 
 
 if __name__ == "__main__":
