@@ -129,6 +129,24 @@ def summary(pred: np.ndarray, test, stats, phase: np.ndarray, **extra) -> dict[s
     return {**{k: float(scores[k]) for k in keep}, **phases, **extra}
 
 
+def source_phases(agent: Agent, speaker: synthetic.SpeakerData) -> None:
+    """Print the unadapted source model's PCK by phase on its own speaker's held-out clips,
+    beside that speaker's median training pose: what the model does with tens of minutes of
+    a speaker, against which the targets' 2 minutes compare."""
+    from personalize.inference import generate_for_windows
+
+    test = evaluation_windows(speaker.test)
+    phase = frame_phases(speaker)
+    median = summary(median_baseline(speaker.train, speaker.test), test, agent.stats, phase)
+    model = summary(
+        generate_for_windows(agent.model, agent.stats, test, 0), test, agent.stats, phase
+    )
+    print(f"{speaker.name} (the source), PCK / in a stroke / at rest while speaking / in a pause:")
+    for label, scores in (("median pose", median), ("source model", model)):
+        parts = " / ".join(f"{scores[f'pck_{p}']:.3f}" for p in PHASES)
+        print(f"  {label:>12}: {scores['pck']:.3f} / {parts}", flush=True)
+
+
 def phase_probe(features: np.ndarray, phase: np.ndarray) -> tuple[float, float]:
     """Cross-validated accuracy of a logistic probe of stroke (phase 0) against rest while
     speaking (phase 1) from ``(N, 64, C)`` features of the same frames, and the majority
@@ -168,6 +186,7 @@ def main() -> None:
     else:
         corpus = synthetic.make_corpus(seed=0)
     targets = args.targets.split(",") if args.targets else [t.name for t in corpus.targets]
+    source_phases(agent, corpus.source)
     rows = []
     probes: dict[str, dict[str, tuple[float, float]]] = {}
     adapter_rows = ("adapter", "adapter+readout", "adapter+median")
