@@ -175,6 +175,10 @@ def main() -> None:
         help="with --adapter, the strategy to learn instead (default settings, learned first); "
         "its rows keep the names adapter, adapter+readout and adapter+median",
     )
+    parser.add_argument(
+        "--settings", type=json.loads, default={},
+        help="with --adapter, a JSON object of strategy settings (pose_modes, iterations, ...)",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     agent = Agent.load(args.source, device="cpu")
@@ -227,7 +231,9 @@ def main() -> None:
                 learner = copy.deepcopy(agent)
                 learner.path = None
                 torch.manual_seed(seed)
-                learner.learn_speaker(name, subset, strategy=args.strategy, seed=seed, holdout=0.0)
+                learner.learn_speaker(
+                    name, subset, strategy=args.strategy, seed=seed, holdout=0.0, **args.settings
+                )
                 _, made = score_learned(learner, [Task(name, subset, speaker.test)], 1)
                 made = made[name].reshape(test.poses.shape)
                 row["adapter"] = summary(made, test, stats, phase)
