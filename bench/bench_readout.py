@@ -50,7 +50,7 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
 from personalize import Agent, synthetic
-from personalize.baselines import median_baseline
+from personalize.baselines import median_baseline, retrieval_baseline
 from personalize.continual import Task, score_learned
 from personalize.data.experience import HOP, WINDOW
 from personalize.data.poses import FPS
@@ -217,6 +217,7 @@ def main() -> None:
             median = summary(median_poses, test, stats, phase)
             row = {"speaker": name, "seed": seed, "median": median["pck"], "median_pose": median}
             row["phase_shares"] = dict(zip(PHASES, shares.tolist(), strict=True))
+            row["retrieval"] = summary(retrieval_baseline(subset, speaker.test), test, stats, phase)
             for readout in READOUTS:
                 kind, reach = readout.split("±")
                 x = with_context(frame_features(agent, train.audio, kind), int(reach))
@@ -254,13 +255,12 @@ def main() -> None:
         median = statistics.mean(r["median"] for r in mine)
         print(f"{name:>10} {median:>7.3f} " + " ".join(f"{c:>22}" for c in cells))
     print("\nPCK in a stroke / at rest while speaking / at rest in a pause (share of frames)")
-    print(
-        f"{'speaker':>10} {'shares':>16} {'median':>21} " + " ".join(f"{r:>21}" for r in readouts)
-    )
+    header = ("median", "retrieval", *readouts)
+    print(f"{'speaker':>10} {'shares':>16} " + " ".join(f"{r:>21}" for r in header))
     for name in targets:
         mine = [r for r in rows if r["speaker"] == name]
         cells = []
-        for readout in ("median_pose", *readouts):
+        for readout in ("median_pose", "retrieval", *readouts):
             parts = [statistics.mean(r[readout][f"pck_{p}"] for r in mine) for p in PHASES]
             cells.append(" / ".join(f"{v:.3f}" for v in parts))
         share = " / ".join(f"{mine[0]['phase_shares'][p]:.2f}" for p in PHASES)
