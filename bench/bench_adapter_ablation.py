@@ -184,9 +184,6 @@ _VARIANTS: dict[str, dict] = {
     # twenty-sixth session: decoupled decay of the deltas back to the source after every G step
     # (L2-SP, personalize.training.DecayToStart), bounding how far the 2 minutes can pull the
     # adapter from what the source learned from 20; about 1 / rate per weight under Adam
-    # Twenty-eighth session: no adversarial term, the adapter as a pure L1 regressor (a ridge
-    # readout of the frozen U-Net beats the default on ytch_prof, bench_readout.py).
-    "lr6-speaker-adv0": {**LR6_SPEAKER, "adv_weight": 0.0},
     "lr6-speaker-wd1": {**LR6_SPEAKER, "weight_decay": 1.0},
     "lr6-speaker-wd3": {**LR6_SPEAKER, "weight_decay": 3.0},
     "lr6-speaker-wd10": {**LR6_SPEAKER, "weight_decay": 10.0},
@@ -196,6 +193,9 @@ _VARIANTS: dict[str, dict] = {
     "lr6-speaker-lrd3": {**LR6_SPEAKER, "low_rank_decay": 3.0},
     "lr6-speaker-lrd10": {**LR6_SPEAKER, "low_rank_decay": 10.0},
     "lr6-speaker-lrd30": {**LR6_SPEAKER, "low_rank_decay": 30.0},
+    # twenty-eighth session: no adversarial term, the adapter as a pure L1 regressor (a ridge
+    # readout of the frozen U-Net beats the default on ytch_prof, bench_readout.py).
+    "lr6-speaker-adv0": {**LR6_SPEAKER, "adv_weight": 0.0},
 }
 VARIANTS = {name: {**OLD_DEFAULT, **v} for name, v in _VARIANTS.items()}
 """Adapter settings of each variant, explicit so that they do not follow ``AdapterConfig``'s

@@ -21,13 +21,13 @@ majority class. Features:
 
 Features are computed on the non-overlapping 64-frame windows the benchmark scores.
 
-Besides the four parts, ``stroke`` is the speaker's own stroke for the bin (its grounding
+Besides those four parts, ``stroke`` is the speaker's own stroke for the bin (its grounding
 table, 4–6 classes), and ``fires`` whether the syllable fires a stroke at all (the speaker's
-refractory time, ``plan_strokes``): the *when* beside the *which*.
-After the table, the bin probe's errors are split by whether the guessed
-bin and the true one fire the same stroke of the *source* speaker: a source that learned only
-what its own grounding table needs would merge the bins that table maps to one stroke, and its
-errors would fall inside those classes far more often than chance.
+refractory time, ``plan_strokes``): the *when* beside the *which*. After each row, the bin
+probe's errors are split by whether the guessed bin and the true one fire the same stroke of
+the *source* speaker: a source that learned only what its own grounding table needs would
+merge the bins that table maps to one stroke, and its errors would fall inside those classes
+far more often than chance.
 
 Usage::
 
@@ -56,6 +56,7 @@ PARTS = ("pitch", "long", "loud", "bin", "stroke", "fires")
 FEATURES = ("mel", "encoder", "unet", "mel±6", "unet±6")
 CONTEXT = 6  # pose frames either side of the nucleus for the ``±6`` features
 SLICES = 9  # time slices the context is averaged into
+MEL_REACH = round(CONTEXT * AUDIO_FPS / FPS)  # the same context in audio frames
 
 
 def _slices(frames: np.ndarray) -> np.ndarray:
@@ -93,8 +94,7 @@ def syllable_rows(agent: Agent, speaker: synthetic.SpeakerData, split: str) -> d
             feats["mel"].append(np.concatenate([mel, mel - mel_mean]))
             feats["encoder"].append(enc[w, :, t])
             feats["unet"].append(ctx[w, :, t])
-            reach = round(CONTEXT * AUDIO_FPS / FPS)
-            near = np.clip(np.arange(a0 - reach, a0 + reach + 1), 0, len(clip.features) - 1)
+            near = np.clip(np.arange(a0 - MEL_REACH, a0 + MEL_REACH + 1), 0, len(clip.features) - 1)
             feats["mel±6"].append(_slices(clip.features[near] - mel_mean))
             near = np.clip(
                 np.arange(t - CONTEXT, t + CONTEXT + 1), 0, WINDOW - 1
@@ -143,7 +143,7 @@ def main() -> None:
     torch.set_num_threads(max(1, torch.get_num_threads()))
     agent = Agent.load(args.source, device="cpu")
     corpus = synthetic.make_corpus(seed=0)
-    source_grounding = np.asarray(corpus.speaker(corpus.source.name).style.grounding)
+    source_grounding = np.asarray(corpus.source.style.grounding)
     results = []
     print(
         f"{'speaker':>10} {'features':>8} "

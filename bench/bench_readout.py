@@ -9,7 +9,8 @@ from the features (``encoder``: the audio encoder's output; ``unet``: the U-Net'
 source speaker's style row, what the decoder reads), alone (``±0``) or with the frames 2 and 4
 steps either side stacked beside them (``±4``), to the z-normalized poses. The ridge penalty
 is chosen by 4-fold cross-validation *inside* the 2 minutes (folds of whole windows, L1 error),
-never on the held-out clips. Scored as the benchmark scores, beside the median pose.
+never on the held-out clips. Scored as the benchmark scores, beside the median pose and the
+retrieval baseline.
 
 A strategy that trains the decoder on the same 2 minutes should beat this readout; where the
 readout already matches the strategy, the frozen features are what limit it. With
@@ -44,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from bench_adapter_ablation import load_corpus  # bench/, the script's folder
 from sklearn.linear_model import LogisticRegression, Ridge
 from sklearn.model_selection import GroupKFold, cross_val_score
 from sklearn.pipeline import make_pipeline
@@ -183,12 +185,7 @@ def main() -> None:
     args = parser.parse_args()
     agent = Agent.load(args.source, device="cpu")
     stats = agent.stats
-    if args.corpus == "check":
-        from check_corpus import make_check_corpus  # bench/, the script's folder
-
-        corpus = make_check_corpus(0)
-    else:
-        corpus = synthetic.make_corpus(seed=0)
+    corpus = load_corpus(args.corpus)
     targets = args.targets.split(",") if args.targets else [t.name for t in corpus.targets]
     source_phases(agent, corpus.source)
     rows = []
@@ -218,16 +215,20 @@ def main() -> None:
             row = {"speaker": name, "seed": seed, "median": median["pck"], "median_pose": median}
             row["phase_shares"] = dict(zip(PHASES, shares.tolist(), strict=True))
             row["retrieval"] = summary(retrieval_baseline(subset, speaker.test), test, stats, phase)
+            train_features = {k: frame_features(agent, train.audio, k) for k in test_features}
+            made_by = {}
             for readout in READOUTS:
                 kind, reach = readout.split("±")
-                x = with_context(frame_features(agent, train.audio, kind), int(reach))
+                x = with_context(train_features[kind], int(reach))
                 xt = with_context(test_features[kind], int(reach))
                 x, xt = x.reshape(-1, x.shape[-1]), xt.reshape(-1, xt.shape[-1])
                 mean, std = x.mean(axis=0), x.std(axis=0) + 1e-6
                 ridge = fit_readout((x - mean) / std, y, groups)
                 guess = ridge.predict((xt - mean) / std).astype(np.float32)
-                poses = stats.decode(guess.reshape(len(test.poses), WINDOW, -1))
-                row[readout] = summary(poses, test, stats, phase, alpha=float(ridge.alpha))
+                made_by[readout] = stats.decode(guess.reshape(len(test.poses), WINDOW, -1))
+                row[readout] = summary(
+                    made_by[readout], test, stats, phase, alpha=float(ridge.alpha)
+                )
             if args.adapter:
                 learner = copy.deepcopy(agent)
                 learner.path = None
@@ -238,7 +239,7 @@ def main() -> None:
                 _, made = score_learned(learner, [Task(name, subset, speaker.test)], 1)
                 made = made[name].reshape(test.poses.shape)
                 row["adapter"] = summary(made, test, stats, phase)
-                both = (made + poses) / 2  # ``poses``: the unet±4 readout, the last one made
+                both = (made + made_by["unet±4"]) / 2
                 row["adapter+readout"] = summary(both, test, stats, phase)
                 halved = (made + median_poses) / 2
                 row["adapter+median"] = summary(halved, test, stats, phase)
